@@ -42,6 +42,8 @@ def _register_train(subparsers) -> None:
     parser.add_argument('--resume', metavar='RUN_DIR', help='continue runs/NAME where it stopped')
     parser.add_argument('--params', metavar='YAML', help='params file (default: the shipped one)')
     parser.add_argument('--no-bag', action='store_true', help='do not record a bag')
+    parser.add_argument('--no-pin', action='store_true',
+                        help='do not pin nodes to CPUs (default: the encoder gets its own)')
     parser.add_argument('--runs-dir', default='runs', help='where runs go (default runs)')
     parser.add_argument('--bags-dir', default='bags', help='where bags go (default bags)')
     parser.set_defaults(handler=_train)
@@ -95,7 +97,7 @@ def _train(args) -> int:
     print(f'curla train: {trainer["agent"]} for {trainer["train_episodes"]} episodes '
           f'(switch at {trainer["switch_episode"]}, eval every {trainer["eval_every"]}) '
           f'-> {run_dir}' + (f', bag {bag_dir}' if bag_dir else ''), flush=True)
-    code = launch.run_graph(params, run_dir)
+    code = launch.run_graph(params, run_dir, pin=not args.no_pin)
     if (run_dir / 'metrics.csv').exists():
         from curla_trainer.plots import load_run, plot_runs
 
@@ -119,6 +121,8 @@ def _register_graph(subparsers) -> None:
     bench.add_argument('--traffic', type=int, default=0, help='traffic cars (default 0)')
     bench.add_argument('--track', default='highway')
     bench.add_argument('--weights', help='encoder weights (default: shipped segmentation)')
+    bench.add_argument('--no-pin', action='store_true',
+                       help="run the graph's nodes unpinned (default: curla train's CPU plan)")
     bench.add_argument('--json', action='store_true', help='print one JSON object')
     bench.set_defaults(handler=_graph_bench)
 
@@ -127,7 +131,8 @@ def _graph_bench(args) -> int:
     from curla_sim.report import print_result
     from curla_trainer.ros.graph_bench import bench_graph
 
-    result = bench_graph(args.steps, args.track, args.traffic, weights=args.weights)
+    result = bench_graph(args.steps, args.track, args.traffic, weights=args.weights,
+                         pin=not args.no_pin)
     print_result(result, args.json)
     return 0
 

@@ -10,6 +10,7 @@ import copy
 import os
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import yaml
@@ -27,6 +28,30 @@ NODES = (
     ('curla_agent', 'curla_agent.ros.agent_node'),
     ('curla_trainer', 'curla_trainer.ros.trainer_node'),
 )
+
+
+# Nodes that get a CPU of their own when there are enough, most critical first. Only one
+# node computes at a time in lockstep, but the others' message handling (status, reward,
+# the sim's other topics) runs while the encoder encodes; on two cores the kernel used to
+# put that work on the encoder's core and preempt it (5.6 ms per frame instead of 4.3 ms).
+DEDICATED_CPU_ORDER = ('curla_encoder', 'curla_sim', 'curla_agent')
+
+
+def cpu_plan(names: Sequence[str], cpus: Sequence[int] | None = None) -> dict[str, set[int]]:
+    """CPU affinity per node: dedicated CPUs in DEDICATED_CPU_ORDER, the rest shared.
+
+    At least one CPU stays shared by the nodes without their own, so with 2 CPUs the
+    encoder gets one and the other three share the other. With 1 CPU nothing is pinned
+    (an empty plan).
+    """
+    cpus = sorted(os.sched_getaffinity(0) if cpus is None else cpus)
+    if len(cpus) < 2:
+        return {}
+    dedicated = [n for n in DEDICATED_CPU_ORDER if n in names][:len(cpus) - 1]
+    plan = {name: {cpus[-1 - i]} for i, name in enumerate(dedicated)}
+    shared = set(cpus[:len(cpus) - len(dedicated)])
+    plan.update({name: shared for name in names if name not in plan})
+    return plan
 
 
 def load_yaml(path: str | os.PathLike) -> dict:
@@ -83,8 +108,12 @@ def _progress(line: str) -> bool:
     return 'episode' in line or 'run finished' in line or 'ERROR' in line or 'WARN' in line
 
 
-def run_graph(params: dict, run_dir: Path, poll: float = 0.5, echo=_progress) -> int:
-    """Start the nodes, wait for the trainer to finish (or a node to die, or Ctrl-C)."""
+def run_graph(params: dict, run_dir: Path, poll: float = 0.5, echo=_progress,
+              pin: bool = True) -> int:
+    """Start the nodes, wait for the trainer to finish (or a node to die, or Ctrl-C).
+
+    `pin` gives the nodes CPU affinities from `cpu_plan`.
+    """
     from curla_sim.ros.procs import NodeProcess, stop_all
 
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -94,12 +123,13 @@ def run_graph(params: dict, run_dir: Path, poll: float = 0.5, echo=_progress) ->
     params_file.write_text(yaml.safe_dump(params, sort_keys=False))
     env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': os.environ.get(
         'ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST'), 'PYTHONUNBUFFERED': '1'}
+    plan = cpu_plan([node for node, _ in NODES]) if pin else {}
     procs = []
     try:
         for node, module in NODES:
             procs.append(NodeProcess(
                 node, node_argv(module, node, params_file), str(logs / f'{node}.log'), env,
-                echo=echo if node == 'curla_trainer' else None))
+                echo=echo if node == 'curla_trainer' else None, cpus=plan.get(node)))
         trainer = procs[-1]
         while trainer.alive():
             for proc in procs[:-1]:

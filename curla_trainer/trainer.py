@@ -177,9 +177,15 @@ class TrainerCore:
         _atomic_write(path, self.curriculum.to_json())
         return path
 
-    def summary(self, record: EpisodeRecord) -> str:
-        """The per-episode summary published on /trainer/episode (JSON)."""
+    def summary(self, record: EpisodeRecord, sim_episode: int | None = None) -> str:
+        """The per-episode summary published on /trainer/episode (JSON).
+
+        `sim_episode` is the sim's id of the episode's states (what status and reward
+        messages carry); it differs from `episode` after a restarted episode.
+        """
         row = record.as_row()
+        if sim_episode is not None:
+            row['sim_episode'] = int(sim_episode)
         row['finished'] = self.finished
         row['rules'] = asdict(self.config.rules)
         row['track'] = self.track_name

@@ -108,3 +108,30 @@ def test_info_counts_and_episodes(run):
     text = subprocess.run([sys.executable, '-m', 'curla_trainer.cli', 'bag', 'info', str(bag)],
                           capture_output=True, text=True, check=True).stdout
     assert 'episodes:  4 (1 evaluation)' in text and 'termination=laps_done' in text
+
+
+@pytest.mark.unit
+def test_analyze_skips_an_episode_the_trainer_restarted():
+    # The trainer restarted its first episode (step 0 unanswered): the sim counted one
+    # episode more, the bag holds that lone step 0, and no summary or metrics row exists
+    # for it. Summaries carry `sim_episode`, so the records still pair up.
+    from curla_trainer.bag.analyze import Step, analyze_steps
+
+    steps, live, summaries = synthetic_run()
+    shifted = []
+    for s in steps:
+        status = {**s['status'], 'episode': s['status']['episode'] + 1}
+        reward = {**s['reward'], 'episode': s['reward']['episode'] + 1}
+        shifted.append(Step(s['ns'], status, reward))
+    lone = {**steps[0]['status'], 'episode': 0.0}
+    abandoned = Step(steps[0]['ns'] - 50_000_000, lone,
+                     {'reward': 0.0, 'done': 0.0, 'episode': 0.0, 'step': 0.0})
+    by_sim = {rec.episode + 1: {**rec.as_row(), 'sim_episode': rec.episode + 1}
+              for _, rec in summaries}
+    analyses = analyze_steps([abandoned, *shifted], by_sim)
+    assert len(analyses) == 4          # 3 finished + the killed last one; the lone step 0 gone
+    for a, want in zip(analyses[:3], live, strict=True):
+        assert a.complete and a.record == want
+    assert not analyses[3].complete and analyses[3].record.episode == 4  # no summary: sim id
+    # Without summaries nothing tells a restart from an episode: every group is kept.
+    assert len(analyze_steps([abandoned, *shifted], {})) == 5

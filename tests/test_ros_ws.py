@@ -36,3 +36,41 @@ def test_yaml_has_a_section_per_node_and_nothing_else():
     params = yaml.safe_load(DEFAULT_PARAMS.read_text())
     assert set(params) == {name for name, _ in NODES}
     assert all(set(section) == {'ros__parameters'} for section in params.values())
+
+
+def test_cpu_plan_gives_the_encoder_its_own_cpu_on_two():
+    from curla_trainer.launch import cpu_plan
+
+    names = [node for node, _ in NODES]
+    plan = cpu_plan(names, cpus=[0, 1])
+    assert plan['curla_encoder'] == {1}
+    assert all(plan[n] == {0} for n in names if n != 'curla_encoder')
+
+
+def test_cpu_plan_dedicates_in_order_and_keeps_one_cpu_shared():
+    from curla_trainer.launch import cpu_plan
+
+    names = [node for node, _ in NODES]
+    three = cpu_plan(names, cpus=[4, 5, 6])
+    assert three['curla_encoder'] == {6} and three['curla_sim'] == {5}
+    assert three['curla_agent'] == three['curla_trainer'] == {4}
+    eight = cpu_plan(names, cpus=range(8))
+    assert eight['curla_encoder'] == {7} and eight['curla_sim'] == {6}
+    assert eight['curla_agent'] == {5}
+    assert eight['curla_trainer'] == set(range(5))   # the unpinned rest share the others
+    assert cpu_plan(names, cpus=[0]) == {}          # one CPU: nothing to separate
+
+
+def test_node_process_applies_its_cpus():
+    import os
+    import sys
+
+    from curla_sim.ros.procs import NodeProcess
+
+    cpus = sorted(os.sched_getaffinity(0))[:1]
+    proc = NodeProcess('probe', [sys.executable, '-c', 'import os, time; time.sleep(5)'],
+                       cpus=cpus)
+    try:
+        assert os.sched_getaffinity(proc.proc.pid) == set(cpus)
+    finally:
+        proc.stop()

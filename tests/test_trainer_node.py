@@ -48,6 +48,7 @@ def _run(tmp_path, drop_first=False):
     # The trainer waits for every lockstep topic to have its other end, the encoder's too.
     agent.create_subscription(Image, topics.IMAGE, lambda _: None, LOCKSTEP_QOS)
     agent.create_publisher(Image, topics.LATENT, LOCKSTEP_QOS)
+    agent.create_subscription(Image, topics.LATENT, lambda _: None, LOCKSTEP_QOS)
     agent.create_subscription(String, topics.EPISODE, summaries.append, LATCHED_QOS)
     agent.create_service(Trigger, topics.AGENT_SAVE, on_save)
     statuses = []

@@ -22,7 +22,8 @@ from curla_agent.online import AgentMode, OnlineAgent, OnlineConfig
 from curla_agent.ppo import PPOConfig
 from curla_sim.ros import topics
 from curla_sim.ros.common import (
-    LOCKSTEP_QOS,
+    lean_publisher,
+    lean_subscription,
     named_values,
     ns_from_stamp,
     run_node,
@@ -64,11 +65,11 @@ class AgentNode(Node):
         self._writer = None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
 
-        self.control_pub = self.create_publisher(JointState, topics.CONTROL, LOCKSTEP_QOS)
+        self.control_pub = lean_publisher(self, JointState, topics.CONTROL)
         self.metrics_pub = self.create_publisher(JointState, topics.AGENT_METRICS, 10)
-        self.create_subscription(Image, topics.LATENT, self._on_latent, LOCKSTEP_QOS)
-        self.create_subscription(JointState, topics.STATUS, self._on_status, LOCKSTEP_QOS)
-        self.create_subscription(JointState, topics.REWARD, self._on_reward, LOCKSTEP_QOS)
+        lean_subscription(self, Image, topics.LATENT, self._on_latent)
+        lean_subscription(self, JointState, topics.STATUS, self._on_status)
+        lean_subscription(self, JointState, topics.REWARD, self._on_reward)
         self.create_service(Trigger, topics.AGENT_SAVE, self._on_save)
         self.create_service(Trigger, topics.AGENT_LOAD, self._on_load)
         self.add_on_set_parameters_callback(self._on_set_parameters)

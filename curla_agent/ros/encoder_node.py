@@ -20,7 +20,12 @@ from curla_agent.ros.latent_msgs import (
 )
 from curla_agent.vae.encoder import Encoder, load_encoder
 from curla_sim.ros import topics
-from curla_sim.ros.common import LOCKSTEP_QOS, run_node, stamp_from_ns
+from curla_sim.ros.common import (
+    lean_publisher,
+    lean_subscription,
+    run_node,
+    stamp_from_ns,
+)
 
 DEFAULT_TARGET = 'segmentation'
 
@@ -35,8 +40,8 @@ class EncoderNode(Node):
         threads = self.declare_parameter('threads', 1).value
         self.encoder = load_encoder(target, weights or None, threads=threads)
         self.dropped = 0
-        self._pub = self.create_publisher(Image, topics.LATENT, LOCKSTEP_QOS)
-        self._sub = self.create_subscription(Image, topics.IMAGE, self._on_image, LOCKSTEP_QOS)
+        self._pub = lean_publisher(self, Image, topics.LATENT)
+        self._sub = lean_subscription(self, Image, topics.IMAGE, self._on_image)
         self.get_logger().info(f'encoding {topics.IMAGE} -> {topics.LATENT} '
                                f'({self.encoder.cfg.target.value}, z={self.encoder.z_dim})')
 

@@ -11,7 +11,8 @@ from curla_sim.bench import inprocess_loop, make_world
 from curla_sim.driver import ScriptedDriver
 from curla_sim.ros import topics
 from curla_sim.ros.common import (
-    LOCKSTEP_QOS,
+    lean_publisher,
+    lean_subscription,
     make_executor,
     named_values,
     ns_from_stamp,
@@ -32,9 +33,9 @@ class Controller(Node):
         self.driver = driver
         self.steps = 0
         self._pending: dict[int, list] = {}
-        self._pub = self.create_publisher(JointState, topics.CONTROL, LOCKSTEP_QOS)
-        self.create_subscription(Image, topics.IMAGE, self._on_image, LOCKSTEP_QOS)
-        self.create_subscription(JointState, topics.STATUS, self._on_status, LOCKSTEP_QOS)
+        self._pub = lean_publisher(self, JointState, topics.CONTROL)
+        lean_subscription(self, Image, topics.IMAGE, self._on_image)
+        lean_subscription(self, JointState, topics.STATUS, self._on_status)
         self.reset_client = self.create_client(Trigger, topics.SIM_RESET)
 
     def _on_image(self, msg: Image) -> None:

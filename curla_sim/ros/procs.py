@@ -6,15 +6,19 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 
 
 class NodeProcess:
     """One node in its own process; stopped with SIGINT, then SIGTERM, then SIGKILL."""
 
     def __init__(self, name: str, argv: Sequence[str], log_path: str | None = None,
-                 env: dict | None = None, echo: Callable[[str], bool] | None = None):
-        """Start `argv`; output goes to `log_path`, and lines `echo` accepts also to stdout."""
+                 env: dict | None = None, echo: Callable[[str], bool] | None = None,
+                 cpus: Collection[int] | None = None):
+        """Start `argv`; output goes to `log_path`, and lines `echo` accepts also to stdout.
+
+        With `cpus`, the process (and every thread it starts later) runs only on those CPUs.
+        """
         self.name = name
         self.argv = list(argv)
         self.log_path = log_path
@@ -24,6 +28,10 @@ class NodeProcess:
             stderr=subprocess.STDOUT, env={**os.environ, **(env or {})},
             start_new_session=True,
         )
+        if cpus:
+            # Set before the child has started any thread (Python is still loading), so
+            # its DDS and torch threads inherit it. exec (the ROS bootstrapper) keeps it.
+            os.sched_setaffinity(self.proc.pid, set(cpus))
         self._echo_thread = None
         if echo:
             self._echo_thread = threading.Thread(target=self._pump, args=(echo,), daemon=True)

@@ -21,7 +21,14 @@ from std_srvs.srv import Trigger
 
 from curla_sim.errors import CurlaSimError
 from curla_sim.ros import convert, topics
-from curla_sim.ros.common import LOCKSTEP_QOS, all_finite, ns_from_stamp, run_node, values_of
+from curla_sim.ros.common import (
+    all_finite,
+    lean_publisher,
+    lean_subscription,
+    ns_from_stamp,
+    run_node,
+    values_of,
+)
 from curla_sim.ros.common import stamp_from_ns as to_stamp
 from curla_sim.types import Control, EpisodeConfig
 from curla_sim.world import CameraConfig, SimConfig, World
@@ -74,19 +81,18 @@ class SimNode(Node):
         self._chase = (p['chase_width'], p['chase_height']) if p['publish_chase'] else None
         self.add_on_set_parameters_callback(self._validate_parameters)
 
-        qos = LOCKSTEP_QOS
-        self._pub_image = self.create_publisher(Image, topics.IMAGE, qos)
-        self._pub_info = self.create_publisher(CameraInfo, topics.CAMERA_INFO, qos)
-        self._pub_odom = self.create_publisher(Odometry, topics.ODOM, qos)
-        self._pub_status = self.create_publisher(JointState, topics.STATUS, qos)
-        self._pub_collision = self.create_publisher(JointState, topics.COLLISION, qos)
-        self._pub_clock = self.create_publisher(Clock, topics.CLOCK, qos)
-        self._pub_seg = (self.create_publisher(Image, topics.SEGMENTATION, qos)
+        self._pub_image = lean_publisher(self, Image, topics.IMAGE)
+        self._pub_info = lean_publisher(self, CameraInfo, topics.CAMERA_INFO)
+        self._pub_odom = lean_publisher(self, Odometry, topics.ODOM)
+        self._pub_status = lean_publisher(self, JointState, topics.STATUS)
+        self._pub_collision = lean_publisher(self, JointState, topics.COLLISION)
+        self._pub_clock = lean_publisher(self, Clock, topics.CLOCK)
+        self._pub_seg = (lean_publisher(self, Image, topics.SEGMENTATION)
                          if p['segmentation'] else None)
-        self._pub_chase = (self.create_publisher(Image, topics.CHASE_IMAGE, qos)
+        self._pub_chase = (lean_publisher(self, Image, topics.CHASE_IMAGE)
                            if self._chase else None)
         self._camera_info = convert.camera_info_msg(self.world.config.camera)
-        self.create_subscription(JointState, topics.CONTROL, self._on_control, qos)
+        lean_subscription(self, JointState, topics.CONTROL, self._on_control)
         self.create_service(Trigger, topics.SIM_RESET, self._on_reset)
 
         self._latest = Control()

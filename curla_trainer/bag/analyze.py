@@ -9,13 +9,12 @@ records equal the trainer's `metrics.csv` row for row. Fields the bag does not m
 `/trainer/episode` JSON summary when it is there.
 """
 
-import json
 import struct
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
 from curla_sim.ros import topics
-from curla_trainer.bag.cdr import joint_state_values
+from curla_trainer.bag.cdr import episode_summary, joint_state_values
 from curla_trainer.bag.reader import BagError, BagReader
 from curla_trainer.episode import EpisodeRecord, EpisodeRules, EpisodeTracker, StepStatus
 
@@ -70,12 +69,9 @@ def read_steps(reader: BagReader) -> tuple[list[Step], dict[int, dict]]:
     wanted = (topics.STATUS, topics.REWARD, topics.EPISODE)
     for msg, decoded in reader.scan(decode=(topics.EPISODE,), topics=wanted):
         if msg.topic == topics.EPISODE:
-            try:
-                data = json.loads(decoded.data)
-            except (json.JSONDecodeError, TypeError):
-                continue
-            if isinstance(data, dict) and 'episode' in data:
-                summaries[int(data['episode'])] = data
+            parsed = episode_summary(getattr(decoded, 'data', None))
+            if parsed is not None:
+                summaries[parsed[0]] = parsed[1]
             continue
         try:
             stamp, values = joint_state_values(msg.data)
@@ -95,7 +91,7 @@ def _context(summary: Mapping, episode: int, evaluation: bool) -> dict:
     defaults = {'train_episode': 0, 'agent': '', 'stage': 0, 'seed': 0, 'traffic': 0,
                 'start_s': 0.0, 'wall_time_s': 0.0}
     out = {k: summary.get(k, v) for k, v in defaults.items()}
-    out['episode'] = episode
+    out['episode'] = int(summary.get('episode', episode))
     out['eval'] = bool(summary.get('eval', evaluation))
     return out
 
@@ -117,7 +113,12 @@ def analyze_steps(steps: Iterable[Step], summaries: Mapping[int, dict] | None = 
     summaries = summaries or {}
     tracker = EpisodeTracker(rules)
     out = []
-    for index, group in split_episodes(steps):
+    groups = split_episodes(steps)
+    for position, (index, group) in enumerate(groups):
+        if summaries and index not in summaries and position < len(groups) - 1:
+            # The trainer moved on without a record: it restarted this episode (its step 0
+            # went unanswered), so no metrics row exists for it either.
+            continue
         summary = dict(summaries.get(index, {}))
         # The trainer's summary carries the episode rules it ran with (e.g. a step cap).
         tracker.rules = rules or EpisodeRules(**summary.get('rules', {}))

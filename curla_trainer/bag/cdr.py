@@ -6,6 +6,7 @@ int32 sec + uint32 nanosec right after the 4-byte encapsulation header. Reading 
 lets the recorder store the sim time as the MCAP publish time at no cost.
 """
 
+import json
 import struct
 
 from curla_trainer.bag.msgdef import field_types, message_definition, split_type_name
@@ -37,6 +38,23 @@ def leading_stamp_ns(data: bytes) -> int:
     endian = '<' if data[1] & 1 else '>'
     sec, nanosec = struct.unpack_from(endian + 'iI', data, 4)
     return sec * 1_000_000_000 + nanosec
+
+
+def episode_summary(text) -> tuple[int, dict] | None:
+    """(key, summary) of one `/trainer/episode` JSON, or None when it is not one.
+
+    The key is the sim's episode id of the states the summary describes (`sim_episode`),
+    the id status and reward messages carry, so summaries and bag episodes pair up even
+    when the trainer restarted an episode (the sim then counts one more than the trainer).
+    Older summaries without it fall back to the trainer's `episode`.
+    """
+    try:
+        data = json.loads(text)
+    except (json.JSONDecodeError, TypeError):
+        return None
+    if not isinstance(data, dict) or 'episode' not in data:
+        return None
+    return int(data.get('sim_episode', data['episode'])), data
 
 
 def joint_state_values(data: bytes) -> tuple[int, dict[str, float]]:

@@ -4,7 +4,7 @@ import json
 from dataclasses import asdict, dataclass, field
 
 from curla_sim.ros import topics
-from curla_trainer.bag.cdr import joint_state_values
+from curla_trainer.bag.cdr import episode_summary, joint_state_values
 from curla_trainer.bag.reader import BagReader
 
 
@@ -83,12 +83,9 @@ def bag_info(path) -> BagInfo:
             ep.steps += 1
             ep.end_sim_s = t
         elif msg.topic == topics.EPISODE and decoded is not None:
-            try:
-                data = json.loads(decoded.data)
-            except (json.JSONDecodeError, TypeError):
-                continue
-            if isinstance(data, dict) and 'episode' in data:
-                summaries[int(data['episode'])] = data
+            parsed = episode_summary(decoded.data)
+            if parsed is not None:
+                summaries[parsed[0]] = parsed[1]
     for index, data in summaries.items():
         if index not in episodes:
             episodes[index] = EpisodeSummary(index, bool(data.get('eval', False)), 0, 0.0, 0.0)

@@ -14,7 +14,7 @@ import yaml
 from sensor_msgs.msg import JointState
 
 from curla_sim.ros import topics
-from curla_sim.ros.common import LOCKSTEP_QOS, make_executor, spin_until
+from curla_sim.ros.common import lean_subscription, make_executor, spin_until
 from curla_sim.ros.procs import NodeProcess, stop_all
 from curla_trainer import launch
 
@@ -65,8 +65,12 @@ def _inprocess(steps: int, weights: str, track: str, traffic: int) -> float:
 
 
 def bench_graph(steps: int, track: str = 'highway', traffic: int = 0, warmup: int = 50,
-                weights: str | None = None) -> dict:
-    """Steps/s of the graph and of the in-process loop, measured in one run."""
+                weights: str | None = None, pin: bool = True) -> dict:
+    """Steps/s of the graph and of the in-process loop, measured in one run.
+
+    The graph's nodes get `curl train`'s CPU affinities unless `pin` is False; the
+    in-process loop runs unpinned (it is one thread).
+    """
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         target, weights = _weights(tmp, weights)
@@ -79,13 +83,15 @@ def bench_graph(steps: int, track: str = 'highway', traffic: int = 0, warmup: in
         launch.node_params(params, 'curla_sim')['track'] = track
         params_file = tmp / 'params.yaml'
         params_file.write_text(yaml.safe_dump(params))
+        plan = launch.cpu_plan([node for node, _ in launch.NODES]) if pin else {}
         procs = [NodeProcess(node, launch.node_argv(module, node, params_file),
-                             str(tmp / f'{node}.log')) for node, module in launch.NODES]
+                             str(tmp / f'{node}.log'), cpus=plan.get(node))
+                 for node, module in launch.NODES]
         rclpy.init()
         probe = rclpy.create_node('curla_graph_bench')
         count = [0]
-        probe.create_subscription(JointState, topics.STATUS,
-                                  lambda _: count.__setitem__(0, count[0] + 1), LOCKSTEP_QOS)
+        lean_subscription(probe, JointState, topics.STATUS,
+                          lambda _: count.__setitem__(0, count[0] + 1))
         executor = make_executor()
         executor.add_node(probe)
         try:
@@ -106,4 +112,5 @@ def bench_graph(steps: int, track: str = 'highway', traffic: int = 0, warmup: in
         'steps': steps, 'track': track, 'traffic': traffic,
         'graph_steps_per_s': round(graph_rate, 1), 'inprocess_steps_per_s': round(inproc, 1),
         'ratio': round(graph_rate / inproc, 3), 'target_ratio': 0.8,
+        'cpu_plan': {node: sorted(cpus) for node, cpus in plan.items()},
     }

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from curla_sim.ros.common import lean_subscription
 from curla_trainer.bag.cdr import leading_stamp_ns, leads_with_stamp
 from curla_trainer.bag.policy import RecordingConfig, keep_message
 from curla_trainer.bag.writer import BagWriter, QosSpec
@@ -75,9 +76,8 @@ class BagRecorder:
             listen = QoSProfile(reliability=qos.reliability, durability=qos.durability,
                                 history=HistoryPolicy.KEEP_LAST,
                                 depth=max(int(qos.depth), self.SUBSCRIPTION_DEPTH))
-            self._subscriptions.append(node.create_subscription(
-                msg_type, topic, self._callback(topic, stamped), listen, raw=True
-            ))
+            self._subscriptions.append(lean_subscription(
+                node, msg_type, topic, self._callback(topic, stamped), listen, raw=True))
 
     def _callback(self, topic: str, stamped: bool):
         def on_message(data: bytes) -> None:

@@ -25,6 +25,8 @@ from curla_sim.ros import topics
 from curla_sim.ros.common import (
     LATCHED_QOS,
     LOCKSTEP_QOS,
+    lean_publisher,
+    lean_subscription,
     named_values,
     ns_from_stamp,
     run_node,
@@ -45,7 +47,7 @@ PARAMS = {
     'gate_laps': _CUR.gate_laps, 'max_episode_steps': _RULES.max_steps,
     'checkpoint_every': _TR.checkpoint_every, 'camera_every_train': 10,
     'camera_every_eval': 1, 'stall_timeout_s': 10.0, 'sim_node': 'curla_sim',
-    'agent_node': 'curla_agent', 'reward_json': '',
+    'agent_node': 'curla_agent', 'reward_json': '', 'settle_s': 1.0,
 }
 
 
@@ -88,9 +90,9 @@ class TrainerNode(Node):
         else:
             self.core = TrainerCore(config, length, run_dir)
 
-        self._pub_reward = self.create_publisher(JointState, topics.REWARD, LOCKSTEP_QOS)
+        self._pub_reward = lean_publisher(self, JointState, topics.REWARD)
         self._pub_episode = self.create_publisher(String, topics.EPISODE, LATCHED_QOS)
-        self.create_subscription(JointState, topics.STATUS, self._on_status, LOCKSTEP_QOS)
+        lean_subscription(self, JointState, topics.STATUS, self._on_status)
         self._reset = self.create_client(Trigger, topics.SIM_RESET)
         self._save = self.create_client(Trigger, topics.AGENT_SAVE)
         self._sim_params = AsyncParameterClient(self, p['sim_node'])
@@ -106,6 +108,7 @@ class TrainerNode(Node):
         self._steps = 0
         self._ep_wall = time.monotonic()
         self._started = False
+        self._ready_since: float | None = None
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.2, self._watchdog, clock=steady)
 
@@ -211,7 +214,7 @@ class TrainerNode(Node):
             self._end_episode(decision.record)
 
     def _end_episode(self, record) -> None:
-        self._episode_id = None
+        sim_episode, self._episode_id = self._episode_id, None
         wall = max(time.monotonic() - self._ep_wall, 1e-9)
         kind = 'eval ' if record.eval else 'train'
         total = self.core.config.curriculum.train_episodes
@@ -220,7 +223,7 @@ class TrainerNode(Node):
             f'stage {record.stage} laps {record.laps:6.3f} {record.avg_speed_kmh:5.1f} km/h '
             f'return {record.episode_return:8.2f} {record.termination.value:<9} '
             f'{record.steps + 1} steps {(record.steps + 1) / wall:5.1f} steps/s')
-        self._pub_episode.publish(String(data=self.core.summary(record)))
+        self._pub_episode.publish(String(data=self.core.summary(record, sim_episode)))
         if self.core.checkpoint_due and self.core.run_dir is not None:
             self._set_phase(Phase.CHECKPOINTING)
             self._save.call_async(Trigger.Request()).add_done_callback(self._on_saved)
@@ -247,16 +250,24 @@ class TrainerNode(Node):
     def _watchdog(self) -> None:
         now = time.monotonic()
         if not self._started:
-            # Services up, and every lockstep topic has its other end: a step 0 published
+            # Services up, and every lockstep topic has both ends: a step 0 published
             # before the encoder or the agent listens would stall the first episode.
             ready = (self._reset.service_is_ready() and self._sim_params.services_are_ready()
                      and self._agent_params.services_are_ready()
                      and self._pub_reward.get_subscription_count() >= 1
                      and self.count_subscribers(topics.IMAGE) >= 1
                      and self.count_publishers(topics.LATENT) >= 1
+                     and self.count_subscribers(topics.LATENT) >= 1
+                     and self.count_subscribers(topics.STATUS) >= 2
                      and self.count_subscribers(topics.CONTROL) >= 1
                      and self.count_publishers(topics.CONTROL) >= 1)
-            if ready:
+            if not ready:
+                self._ready_since = None
+            elif self._ready_since is None:
+                self._ready_since = now
+            elif now - self._ready_since >= self.p['settle_s']:
+                # This process seeing every end does not mean the sim's and the encoder's
+                # writers have matched their readers yet; a moment later they have.
                 self._started = True
                 self._start_next()
             return
