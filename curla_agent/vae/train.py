@@ -172,10 +172,10 @@ def train(cfg: VAEConfig, data_dir: Path, out_dir: Path, progress: bool = True,
             save_atomic({'model': model.state_dict(), 'optimizer': optimizer.state_dict(),
                          'torch_rng': torch.get_rng_state(), **state}, ckpt_path)
             data.write_json_atomic(out_dir / 'history.json', {'history': state['history']})
-            if progress:
-                tqdm.write(f'epoch {epoch}: train {train_means["loss"]:.2f} val {val["loss"]:.2f}'
-                           f' (recon {val["recon"]:.2f} kl {val["kl"]:.2f})'
-                           f' best {state["best_val_loss"]:.2f}@{state["best_epoch"]}')
+            # one line per epoch with or without the bar (logs of background runs need it)
+            tqdm.write(f'epoch {epoch}: train {train_means["loss"]:.2f} val {val["loss"]:.2f}'
+                       f' (recon {val["recon"]:.2f} kl {val["kl"]:.2f})'
+                       f' best {state["best_val_loss"]:.2f}@{state["best_epoch"]}')
     finally:
         writer.close()
     return TrainResult(state['epoch'], state['global_step'], state['best_epoch'],
