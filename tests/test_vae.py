@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from curla_agent.errors import ConfigError
+from curla_agent.errors import ConfigError, CurlaAgentError
 from curla_agent.vae import data, weights_io
 from curla_agent.vae.collect import CollectConfig, Schedule, plan_episodes
 from curla_agent.vae.config import Target, VAEConfig
@@ -230,6 +230,28 @@ def test_weights_round_trip_every_tensor(tmp_path, target):
         encoder(image[:40])
     with pytest.raises(weights_io.WeightsError, match='not found'):
         weights_io.read(tmp_path / 'missing.pt')
+
+
+def test_onnxruntime_backend_matches_the_torch_module(tmp_path):
+    # Table 1 sizes, random weights: the ONNX graph (cast, scale, transpose, 4 conv, mean
+    # head) must compute what ConvEncoder computes, frame by frame.
+    from curla_agent.vae.encoder import Backend
+
+    torch.manual_seed(3)
+    paths = weights_io.export(VAE(VAEConfig()), tmp_path)
+    fast = load_encoder(path=paths['encoder'], backend='onnxruntime')
+    ref = load_encoder(path=paths['encoder'], backend=Backend.TORCH)
+    assert (fast.backend, ref.backend) == (Backend.ONNXRUNTIME, Backend.TORCH)
+    frames = np.random.default_rng(1).integers(0, 256, (4, 80, 160, 3), dtype=np.uint8)
+    for frame in frames:
+        a, b = fast(frame), ref(frame)
+        assert a.dtype == np.float32 and a.shape == (64,)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-5 * max(1.0, float(np.abs(b).max())))
+    assert not np.allclose(fast(frames[0]), fast(frames[1]))  # it does look at the frame
+    with pytest.raises(EncoderInputError):
+        fast(frames[0].astype(np.float32))
+    with pytest.raises(CurlaAgentError, match='use one of: onnxruntime, torch'):
+        load_encoder(path=paths['encoder'], backend='tensorrt')
 
 
 # --- evaluation ---------------------------------------------------------------------

@@ -1,7 +1,8 @@
 """Encoder node: camera image_k in, latent mean_k out with the same stamp (lockstep).
 
 Parameters: `weights` (encoder .pt; empty = the shipped file of `target`), `target`
-('segmentation' or 'rgb', which shipped weights), `threads` (torch threads, 1).
+('segmentation' or 'rgb', which shipped weights), `threads` (1), `backend`
+('onnxruntime', default, or 'torch'; see curla_agent.vae.encoder).
 Malformed images are dropped with a throttled warning; nothing is published for them.
 Run: `python -m curla_agent.ros.encoder_node --ros-args -p target:=rgb`.
 """
@@ -18,7 +19,7 @@ from curla_agent.ros.latent_msgs import (
     latent_msg,
     rgb_image_msg,
 )
-from curla_agent.vae.encoder import Encoder, load_encoder
+from curla_agent.vae.encoder import Backend, Encoder, load_encoder
 from curla_sim.ros import topics
 from curla_sim.ros.common import (
     lean_publisher,
@@ -38,12 +39,14 @@ class EncoderNode(Node):
         weights = self.declare_parameter('weights', '').value
         target = self.declare_parameter('target', DEFAULT_TARGET).value
         threads = self.declare_parameter('threads', 1).value
-        self.encoder = load_encoder(target, weights or None, threads=threads)
+        backend = self.declare_parameter('backend', Backend.ONNXRUNTIME.value).value
+        self.encoder = load_encoder(target, weights or None, threads=threads, backend=backend)
         self.dropped = 0
         self._pub = lean_publisher(self, Image, topics.LATENT)
         self._sub = lean_subscription(self, Image, topics.IMAGE, self._on_image)
         self.get_logger().info(f'encoding {topics.IMAGE} -> {topics.LATENT} '
-                               f'({self.encoder.cfg.target.value}, z={self.encoder.z_dim})')
+                               f'({self.encoder.cfg.target.value}, z={self.encoder.z_dim}, '
+                               f'{self.encoder.backend.value})')
 
     def _on_image(self, msg: Image) -> None:
         try:

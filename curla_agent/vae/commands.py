@@ -46,6 +46,8 @@ def register(subparsers) -> None:
     p.add_argument('--target', choices=TARGETS, default='segmentation')
     p.add_argument('--iterations', type=int, default=1000)
     p.add_argument('--threads', type=int, default=1)
+    p.add_argument('--backend', choices=('onnxruntime', 'torch'), default='onnxruntime',
+                   help='what runs the network (default onnxruntime, as the encoder node)')
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.set_defaults(handler=_bench)
 
@@ -178,9 +180,11 @@ def _bench(args) -> int:
     from curla_agent.ros.encoder_node import bench_encode
     from curla_agent.vae.encoder import load_encoder
 
-    encoder = load_encoder(args.target, args.weights, threads=args.threads)
+    encoder = load_encoder(args.target, args.weights, threads=args.threads,
+                           backend=args.backend)
     figures = bench_encode(encoder, args.iterations)
-    figures.update(threads=args.threads, target=encoder.cfg.target.value)
+    figures.update(threads=args.threads, target=encoder.cfg.target.value,
+                   backend=encoder.backend.value, target_p50_ms=2.0)
     print_result(figures, args.json)
     return 0
 

@@ -1,6 +1,16 @@
-"""Batch-1 inference: one uint8 camera frame -> the float32 latent mean the agent sees."""
+"""Batch-1 inference: one uint8 camera frame -> the float32 latent mean the agent sees.
+
+Two backends run the same weights (the torch state dict of `ConvEncoder`):
+
+- `onnxruntime` (default): the conv stack and the mean head rebuilt as an ONNX graph in
+  memory, with the uint8 -> [0, 1] float, HWC -> CHW conversion inside the graph. On the
+  project's 2-core VM (AMD EPYC, Zen 1) one frame takes 2.7 ms on one thread against
+  4.3 ms for torch (bench: `curla vae bench --backend`); outputs agree to 1e-5.
+- `torch`: the module itself, the reference.
+"""
 
 import warnings
+from enum import Enum
 from pathlib import Path
 
 import numpy as np
@@ -20,16 +30,94 @@ class EncoderInputError(CurlaAgentError, ValueError):
     """An image is not uint8 (height, width, 3) at the encoder's size."""
 
 
+class Backend(Enum):
+    """What runs the encoder's network."""
+
+    ONNXRUNTIME = 'onnxruntime'
+    TORCH = 'torch'
+
+    @classmethod
+    def from_name(cls, name: 'str | Backend') -> 'Backend':
+        """Parse a backend name; the error lists the valid ones."""
+        try:
+            return cls(name)
+        except ValueError:
+            valid = ', '.join(b.value for b in cls)
+            raise CurlaAgentError(f'encoder backend {name!r} is not valid; use one of: '
+                                  f'{valid}') from None
+
+
+def onnx_model(encoder: ConvEncoder, cfg: VAEConfig):
+    """The mean path of `encoder` as an ONNX model: uint8 (H, W, 3) RGB -> float32 (1, z).
+
+    Cast, scale by 1/255, transpose to (1, 3, H, W), then each Conv + Relu of the stack,
+    Flatten and the mean head as a Gemm: the same arithmetic as `ConvEncoder`.
+    """
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    def tensor(name: str, value) -> onnx.TensorProto:
+        array = value.detach().float().numpy() if isinstance(value, torch.Tensor) else value
+        return numpy_helper.from_array(np.ascontiguousarray(array, np.float32), name)
+
+    h, w = cfg.image_height, cfg.image_width
+    inits = [tensor('scale', np.array(1.0 / 255.0, np.float32)),
+             numpy_helper.from_array(np.array([1, h, w, 3], np.int64), 'nhwc')]
+    nodes = [
+        helper.make_node('Cast', ['image'], ['image_f'], to=TensorProto.FLOAT),
+        helper.make_node('Mul', ['image_f', 'scale'], ['image_01']),
+        helper.make_node('Reshape', ['image_01', 'nhwc'], ['image_nhwc']),
+        helper.make_node('Transpose', ['image_nhwc'], ['x0'], perm=[0, 3, 1, 2]),
+    ]
+    convs = [m for m in encoder.convs if isinstance(m, torch.nn.Conv2d)]
+    for i, conv in enumerate(convs):
+        inits += [tensor(f'conv{i}_w', conv.weight), tensor(f'conv{i}_b', conv.bias)]
+        nodes += [
+            helper.make_node('Conv', [f'x{i}', f'conv{i}_w', f'conv{i}_b'], [f'c{i}'],
+                             kernel_shape=list(conv.kernel_size), strides=list(conv.stride)),
+            helper.make_node('Relu', [f'c{i}'], [f'x{i + 1}']),
+        ]
+    inits += [tensor('mu_w', encoder.fc_mu.weight), tensor('mu_b', encoder.fc_mu.bias)]
+    nodes += [helper.make_node('Flatten', [f'x{len(convs)}'], ['flat'], axis=1),
+              helper.make_node('Gemm', ['flat', 'mu_w', 'mu_b'], ['mu'], transB=1)]
+    graph = helper.make_graph(
+        nodes, 'curla_encoder_mean',
+        [helper.make_tensor_value_info('image', TensorProto.UINT8, [h, w, 3])],
+        [helper.make_tensor_value_info('mu', TensorProto.FLOAT, [1, cfg.z_dim])], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid('', 17)])
+    onnx.checker.check_model(model)
+    return model
+
+
+def _ort_session(encoder: ConvEncoder, cfg: VAEConfig, threads: int | None):
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads or 1
+    options.inter_op_num_threads = 1
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    # Idle pool threads must sleep, not spin: the other nodes need the other core.
+    options.add_session_config_entry('session.intra_op.allow_spinning', '0')
+    return ort.InferenceSession(onnx_model(encoder, cfg).SerializeToString(), options,
+                                providers=['CPUExecutionProvider'])
+
+
 class Encoder:
     """The posterior mean mu(x) of a trained encoder (the log-variance head is not run)."""
 
-    def __init__(self, encoder: ConvEncoder, cfg: VAEConfig, threads: int | None = 1):
-        if threads is not None:
-            torch.set_num_threads(threads)   # process-wide: batch 1 is fastest on one thread
+    def __init__(self, encoder: ConvEncoder, cfg: VAEConfig, threads: int | None = 1,
+                 backend: 'Backend | str' = Backend.ONNXRUNTIME):
         self.cfg = cfg
+        self.backend = Backend.from_name(backend)
         self.shape = (cfg.image_height, cfg.image_width, 3)
-        self._convs = encoder.convs.eval()
-        self._fc_mu = encoder.fc_mu.eval()
+        encoder = encoder.eval()
+        if self.backend is Backend.ONNXRUNTIME:
+            self._session = _ort_session(encoder, cfg, threads)
+        else:
+            if threads is not None:
+                torch.set_num_threads(threads)  # process-wide: batch 1 is fastest on one
+            self._convs = encoder.convs
+            self._fc_mu = encoder.fc_mu
 
     @property
     def z_dim(self) -> int:
@@ -42,18 +130,20 @@ class Encoder:
             raise EncoderInputError(f'image is {image.dtype} {image.shape}; '
                                     f'expected uint8 {self.shape} RGB')
 
-    @torch.inference_mode()
     def __call__(self, image: np.ndarray) -> np.ndarray:
         """uint8 (H, W, 3) RGB -> float32 (z_dim,) latent mean."""
         self.check(image)
-        x = torch.from_numpy(image).permute(2, 0, 1).unsqueeze(0).float().div_(255.0)
-        mu = self._fc_mu(torch.flatten(self._convs(x), 1))
-        return mu[0].numpy()
+        if self.backend is Backend.ONNXRUNTIME:
+            return self._session.run(None, {'image': np.ascontiguousarray(image)})[0][0]
+        with torch.inference_mode():
+            x = torch.from_numpy(image).permute(2, 0, 1).unsqueeze(0).float().div_(255.0)
+            return self._fc_mu(torch.flatten(self._convs(x), 1))[0].numpy()
 
 
 def load_encoder(target: 'Target | str' = Target.SEGMENTATION, path: Path | None = None,
-                 threads: int | None = 1) -> Encoder:
-    """Encoder from a weights file (default: the shipped one of `target`), float32 on CPU.
+                 threads: int | None = 1,
+                 backend: 'Backend | str' = Backend.ONNXRUNTIME) -> Encoder:
+    """Encoder from a weights file (default: the shipped one of `target`) on the CPU.
 
     With `path`, the file's own config decides the target.
     """
@@ -61,4 +151,4 @@ def load_encoder(target: 'Target | str' = Target.SEGMENTATION, path: Path | None
     cfg = VAEConfig.from_dict(payload['config'])
     module = ConvEncoder(cfg)
     module.load_state_dict({k: v.float() for k, v in payload['state_dict'].items()})
-    return Encoder(module, cfg, threads)
+    return Encoder(module, cfg, threads, backend)

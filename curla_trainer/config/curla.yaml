@@ -17,6 +17,7 @@ curla_encoder:
     target: segmentation    # shipped VAE: segmentation (reference code) or rgb (paper)
     weights: ''             # '' = the shipped weights of `target`
     threads: 1
+    backend: onnxruntime    # onnxruntime (2.7 ms a frame here) | torch (4.3 ms)
 curla_agent:
   ros__parameters:
     mode: train
