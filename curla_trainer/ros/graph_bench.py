@@ -5,6 +5,7 @@ agent in the graph's order); the graph's rate is counted from /vehicle/status me
 seen by a probe node, after a warm-up.
 """
 
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -87,6 +88,11 @@ def bench_graph(steps: int, track: str = 'highway', traffic: int = 0, warmup: in
         procs = [NodeProcess(node, launch.node_argv(module, node, params_file),
                              str(tmp / f'{node}.log'), cpus=plan.get(node))
                  for node, module in launch.NODES]
+        # The probe counting steps is a fifth process: it shares the CPUs of the nodes
+        # without their own, so that it never preempts the encoder either.
+        own_cpus = os.sched_getaffinity(0)
+        if plan:
+            os.sched_setaffinity(0, plan['curla_trainer'])
         rclpy.init()
         probe = rclpy.create_node('curla_graph_bench')
         count = [0]
@@ -106,6 +112,7 @@ def bench_graph(steps: int, track: str = 'highway', traffic: int = 0, warmup: in
             probe.destroy_node()
             rclpy.try_shutdown()
             stop_all(procs)
+            os.sched_setaffinity(0, own_cpus)
         inproc_b = _inprocess(steps - steps // 2, weights, track, traffic)
     inproc = 2.0 / (1.0 / inproc_a + 1.0 / inproc_b)
     return {
