@@ -4,10 +4,12 @@
 
 
 Reads the same parameters file as `curla train` (config/curla.yaml is that file). The
-node names and executables match `curla_trainer.launch.NODES`.
+node names and executables match `curla_trainer.launch.NODES`, and the nodes get the same
+CPU affinities as under `curla train` (through `taskset`; CURLA_PIN=0 turns it off).
 """
 
 import os
+import shutil
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
@@ -23,6 +25,18 @@ NODES = (
 )
 
 
+def _prefix(name: str) -> str | None:
+    """`taskset -c CPUS` from curla_trainer.launch.cpu_plan, or None (no pinning)."""
+    if os.environ.get('CURLA_PIN', '1') == '0' or shutil.which('taskset') is None:
+        return None
+    try:
+        from curla_trainer.launch import cpu_plan
+    except ImportError:
+        return None
+    cpus = cpu_plan([node for node, _ in NODES]).get(name)
+    return f'taskset -c {",".join(str(c) for c in sorted(cpus))}' if cpus else None
+
+
 def generate_launch_description():
     """The four nodes, each with the one parameters file."""
     default_params = os.path.join(
@@ -30,7 +44,7 @@ def generate_launch_description():
     params = LaunchConfiguration('params_file')
     nodes = [
         Node(package='curla_bringup', executable=executable, name=name, output='screen',
-             parameters=[params])
+             parameters=[params], prefix=_prefix(name))
         for name, executable in NODES
     ]
     return LaunchDescription([
