@@ -6,9 +6,9 @@ import pytest
 import torch
 
 from curla_agent.errors import ConfigError
-from curla_agent.join import StampJoin
 from curla_agent.online import AgentMode, OnlineAgent, OnlineConfig
 from curla_agent.ppo import PPOConfig
+from curla_sim.ros.join import StampJoin
 
 torch.set_num_threads(1)
 

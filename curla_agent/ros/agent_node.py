@@ -17,7 +17,6 @@ from sensor_msgs.msg import Image, JointState
 from std_srvs.srv import Trigger
 
 from curla_agent.errors import CurlaAgentError
-from curla_agent.join import StampJoin
 from curla_agent.online import AgentMode, OnlineAgent, OnlineConfig
 from curla_agent.ppo import PPOConfig
 from curla_sim.ros import topics
@@ -29,6 +28,7 @@ from curla_sim.ros.common import (
     run_node,
     stamp_from_ns,
 )
+from curla_sim.ros.join import StampJoin
 
 # PPOConfig fields exposed as parameters (fixed after start: the networks depend on them).
 PPO_PARAMS = ('lr', 'horizon', 'batch_size', 'epochs', 'gamma', 'gae_lambda', 'clip_eps',

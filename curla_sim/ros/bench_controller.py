@@ -20,6 +20,7 @@ from curla_sim.ros.common import (
     reset_until_observed,
     spin_until,
 )
+from curla_sim.ros.join import StampJoin
 from curla_sim.ros.procs import NodeProcess
 from curla_sim.track import get_track
 from curla_sim.types import VehicleStatus
@@ -32,29 +33,28 @@ class Controller(Node):
         super().__init__('curla_bench_controller', **kwargs)
         self.driver = driver
         self.steps = 0
-        self._pending: dict[int, list] = {}
+        self._join = StampJoin(('image', 'status'))
         self._pub = lean_publisher(self, JointState, topics.CONTROL)
         lean_subscription(self, Image, topics.IMAGE, self._on_image)
         lean_subscription(self, JointState, topics.STATUS, self._on_status)
         self.reset_client = self.create_client(Trigger, topics.SIM_RESET)
 
     def _on_image(self, msg: Image) -> None:
-        self._join(ns_from_stamp(msg.header.stamp), 0, msg)
+        self._put(msg.header.stamp, 'image', msg)
 
     def _on_status(self, msg: JointState) -> None:
-        self._join(ns_from_stamp(msg.header.stamp), 1, msg)
+        self._put(msg.header.stamp, 'status', msg)
 
-    def _join(self, key: int, slot: int, msg) -> None:
-        entry = self._pending.setdefault(key, [None, None])
-        entry[slot] = msg
-        if entry[0] is None or entry[1] is None:
+    def _put(self, stamp, part: str, msg) -> None:
+        parts = self._join.put(ns_from_stamp(stamp), part, msg, now=time.monotonic())
+        if parts is None:
             return
-        del self._pending[key]
-        values = dict(zip(entry[1].name, entry[1].position, strict=True))
+        status_msg = parts['status']
+        values = dict(zip(status_msg.name, status_msg.position, strict=True))
         status = VehicleStatus(**{k: values[k] for k in VehicleStatus.__dataclass_fields__})
         control = self.driver.act(status)
         self.steps += 1
-        self._pub.publish(named_values(entry[1].header.stamp,
+        self._pub.publish(named_values(status_msg.header.stamp,
                                        {'steer': control.steer, 'throttle': control.throttle}))
 
 

@@ -1,4 +1,8 @@
-"""Join the parts of one lockstep step (latent, status, reward) on their header stamp."""
+"""Join the parts of one lockstep step on their header stamp (pure: no rclpy).
+
+The agent node joins latent + status + reward with it, the sim bench's controller image +
+status; it lives here, under the lowest layer, so both can use the one implementation.
+"""
 
 from dataclasses import dataclass, field
 from typing import Any
