@@ -69,7 +69,7 @@ def bench_graph(steps: int, track: str = 'highway', traffic: int = 0, warmup: in
                 weights: str | None = None, pin: bool = True) -> dict:
     """Steps/s of the graph and of the in-process loop, measured in one run.
 
-    The graph's nodes get `curl train`'s CPU affinities unless `pin` is False; the
+    The graph's nodes get `curla train`'s CPU affinities unless `pin` is False; the
     in-process loop runs unpinned (it is one thread).
     """
     with tempfile.TemporaryDirectory() as tmp:
@@ -101,11 +101,17 @@ def bench_graph(steps: int, track: str = 'highway', traffic: int = 0, warmup: in
         executor = make_executor()
         executor.add_node(probe)
         try:
+            def tails() -> dict[str, str]:
+                return {p.name: (tmp / f'{p.name}.log').read_text()[-800:] for p in procs}
+
             if not spin_until(executor, lambda: count[0] >= warmup, 120.0):
-                logs = {p.name: (tmp / f'{p.name}.log').read_text()[-800:] for p in procs}
-                raise RuntimeError(f'the graph did not reach {warmup} steps in 120 s: {logs}')
+                raise RuntimeError(f'the graph did not reach {warmup} steps in 120 s: {tails()}')
             start, t0 = count[0], time.perf_counter()
-            spin_until(executor, lambda: count[0] >= start + steps, 900.0)
+            while count[0] < start + steps:
+                seen = count[0]
+                if not spin_until(executor, lambda seen=seen: count[0] > seen, 30.0):
+                    raise RuntimeError(f'the graph stalled after {seen - start} timed steps '
+                                       f'(none for 30 s): {tails()}')
             graph_rate = (count[0] - start) / (time.perf_counter() - t0)
         finally:
             executor.shutdown()
