@@ -221,7 +221,8 @@ class TrainerNode(Node):
         self.get_logger().info(
             f'episode {record.episode:>5} [{kind}] train {record.train_episode}/{total} '
             f'stage {record.stage} laps {record.laps:6.3f} {record.avg_speed_kmh:5.1f} km/h '
-            f'return {record.episode_return:8.2f} {record.termination.value:<9} '
+            f'collisions {record.collisions:>3} return {record.episode_return:8.2f} '
+            f'{record.termination.value:<9} '
             f'{record.steps + 1} steps {(record.steps + 1) / wall:5.1f} steps/s')
         self._pub_episode.publish(String(data=self.core.summary(record, sim_episode)))
         if self.core.checkpoint_due and self.core.run_dir is not None:
