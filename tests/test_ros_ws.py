@@ -74,3 +74,36 @@ def test_node_process_applies_its_cpus():
         assert os.sched_getaffinity(proc.proc.pid) == set(cpus)
     finally:
         proc.stop()
+
+
+def test_launch_file_pins_like_the_cli(monkeypatch):
+    # Load the launch file with stand-ins for the launch packages (not on PyPI) and check
+    # each node's taskset prefix against cpu_plan, and that CURLA_PIN=0 turns it off.
+    import importlib.util
+    import shutil
+    import sys
+    import types
+
+    from curla_trainer.launch import cpu_plan
+
+    stubs = {'ament_index_python': {}, 'ament_index_python.packages':
+             {'get_package_share_directory': lambda pkg: '/nowhere'},
+             'launch': {'LaunchDescription': object}, 'launch.actions':
+             {'DeclareLaunchArgument': object}, 'launch.substitutions':
+             {'LaunchConfiguration': object}, 'launch_ros': {}, 'launch_ros.actions':
+             {'Node': object}}
+    for name, attrs in stubs.items():
+        module = types.ModuleType(name)
+        module.__dict__.update(attrs)
+        monkeypatch.setitem(sys.modules, name, module)
+    monkeypatch.setattr(shutil, 'which', lambda cmd: '/usr/bin/' + cmd)
+    spec = importlib.util.spec_from_file_location('curla_launch', PKG / 'launch' /
+                                                  'curla.launch.py')
+    launch_file = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(launch_file)
+    plan = cpu_plan([name for name, _ in NODES])
+    for name, _ in NODES:
+        want = f'taskset -c {",".join(str(c) for c in sorted(plan[name]))}' if plan else None
+        assert launch_file._prefix(name) == want, name
+    monkeypatch.setenv('CURLA_PIN', '0')
+    assert all(launch_file._prefix(name) is None for name, _ in NODES)
