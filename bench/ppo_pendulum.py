@@ -113,17 +113,21 @@ def main(argv=None) -> int:
     parser.add_argument('--reward-scale', type=float, default=0.1,
                         help='multiply training rewards (Pendulum returns reach -1600)')
     parser.add_argument('--lr', type=float, default=PENDULUM['lr'])
+    parser.add_argument('--action-distribution', choices=('clipped', 'squashed'),
+                        default='clipped', help="PPOConfig.action_distribution (default the "
+                        "reference's clipped Gaussian)")
     args = parser.parse_args(argv)
+    overrides = {'lr': args.lr, 'action_distribution': args.action_distribution}
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
     reference = -172.225
     curves = {}
     for seed in args.seeds:
         curves[seed] = train(seed, args.steps, args.eval_every, args.eval_episodes,
-                             args.reward_scale, {'lr': args.lr})
+                             args.reward_scale, overrides)
         finals = {s: c[-1]['mean_return'] for s, c in curves.items()}
         summary = dict(
-            task='Pendulum-v1', hyperparameters={**PENDULUM, 'lr': args.lr},
+            task='Pendulum-v1', hyperparameters={**PENDULUM, **overrides},
             reward_scale=args.reward_scale, steps=args.steps,
             eval_every=args.eval_every, eval_episodes=args.eval_episodes,
             machine='2-core CPU shared with other jobs, no GPU, torch 1 thread',

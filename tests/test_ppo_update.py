@@ -179,3 +179,40 @@ def test_eval_action_is_the_expected_clipped_action_unless_asked_for_the_mean():
                                                eval_expected_action=False))
     act = reference.act(obs, True)
     np.testing.assert_array_equal(act.action, np.clip(act.raw_action, [-1, 0], [1, 1]))
+
+
+@pytest.mark.unit
+def test_squashed_policy_maps_samples_through_tanh_and_acts_with_tanh_of_mu():
+    squashed = PPOLearner(dataclasses.replace(TINY, initial_std=2.0,
+                                              action_distribution='squashed'))
+    low, high = np.array([-1.0, 0.0]), np.array([1.0, 1.0])
+    obs = np.ones(6, np.float32)
+    raws = []
+    for _ in range(200):
+        act = squashed.act(obs)
+        # the env action is the box-mapped tanh of the stored raw sample, never a clip
+        want = (low + high) / 2 + (high - low) / 2 * np.tanh(act.raw_action.astype(np.float64))
+        np.testing.assert_allclose(act.action, want, rtol=1e-6, atol=1e-6)
+        assert np.all(act.action >= low) and np.all(act.action <= high)
+        raws.append(act.raw_action)
+    raws = np.array(raws)
+    assert np.any(np.abs(raws) > 1.0)   # raw samples leave the box; actions never do
+    mu = squashed.model.mean(torch.from_numpy(obs)[None])[0].detach().numpy()
+    evaluation = squashed.act(obs, True)
+    np.testing.assert_array_equal(evaluation.raw_action, mu)
+    np.testing.assert_allclose(evaluation.action, (low + high) / 2 + (high - low) / 2
+                               * np.tanh(mu.astype(np.float64)), rtol=1e-6, atol=1e-6)
+    # tanh(mu) is the median of the sampled actions: half of them lie on each side
+    below = (np.tanh(raws) < np.tanh(mu)).mean(axis=0)
+    assert np.all(np.abs(below - 0.5) < 0.12)
+    # the log-probability stored is the Gaussian one of the raw sample, as PPO's ratio needs
+    act = squashed.act(obs)
+    std = squashed.model.log_std.exp().detach().numpy()
+    z = (act.raw_action - mu) / std
+    want = float(np.sum(-0.5 * z * z - np.log(std) - 0.5 * np.log(2 * np.pi)))
+    assert act.log_prob == pytest.approx(want, abs=1e-5)
+    fill(squashed)                     # the update runs on raw actions, as with clipping
+    assert np.isfinite(squashed.update(np.ones(6, np.float32))['policy_loss'])
+    with pytest.raises(ConfigError, match="action_distribution must be one of clipped, "
+                                          "squashed, got 'beta'"):
+        PPOLearner(dataclasses.replace(TINY, action_distribution='beta'))

@@ -5,6 +5,7 @@ from dataclasses import dataclass
 
 from curla_agent.errors import ConfigError
 
+ACTION_DISTRIBUTIONS = ('clipped', 'squashed')
 
 @dataclass(frozen=True)
 class PPOConfig:
@@ -50,6 +51,12 @@ class PPOConfig:
     """Evaluation acts with E[clip(a)], the mean of the clipped Gaussian actually executed;
     False = clip(mean), the reference. The clipped mean can sit at a bound while the samples
     drive (measured: mean throttle 0.002, a parked car; docs/results/long-curla.md)."""
+    action_distribution: str = 'clipped'
+    """'clipped' (the reference): raw ~ N(mean, std) with a tanh-mapped mean, the env gets
+    clip(raw). 'squashed' (ours, an option): raw ~ N(mu, std) with an unbounded mu, the env
+    gets the box mapped through tanh(raw), and evaluation acts with tanh(mu), the median of
+    what training samples, so acting and sampling cannot drift apart. The tanh Jacobian
+    depends on raw alone, so PPO's ratio is the Gaussian one of raw in both cases."""
     seed: int = 0
     """Seed of weight init, action sampling and minibatch shuffling (ours)."""
 
@@ -92,6 +99,9 @@ class PPOConfig:
             (all(lo < hi for lo, hi in zip(self.action_low, self.action_high, strict=False)),
              f'every action_low must be < action_high, got {self.action_low} '
              f'and {self.action_high}'),
+            (self.action_distribution in ACTION_DISTRIBUTIONS,
+             f'action_distribution must be one of {", ".join(ACTION_DISTRIBUTIONS)}, got '
+             f'{self.action_distribution!r}'),
             (len(self.pi_hidden) >= 1 and len(self.vf_hidden) >= 1
              and min(self.pi_hidden + self.vf_hidden) >= 1,
              f'pi_hidden and vf_hidden need >= 1 layer of >= 1 unit, got {self.pi_hidden} '

@@ -23,9 +23,10 @@ class Act(NamedTuple):
     """One action decision for one observation."""
 
     action: np.ndarray
-    """What the env gets: the sample (or mean) clipped to the action box."""
+    """What the env gets: the sample (or the evaluation action) in the action box."""
     raw_action: np.ndarray
-    """The unclipped Gaussian sample that log_prob refers to; stored in the rollout."""
+    """The Gaussian sample (unclipped, pre-tanh when squashed) that log_prob refers to;
+    stored in the rollout."""
     log_prob: float
     """log pi(raw_action | obs) under the acting policy."""
     value: float
@@ -74,19 +75,14 @@ class PPOLearner:
     # -- acting ---------------------------------------------------------------------------
 
     def act(self, obs: np.ndarray, deterministic: bool = False) -> Act:
-        """Sample a ~ N(mean, std) (or take the mean) for one observation."""
+        """Sample a raw action ~ N(mean, std), or take the evaluation action, for one obs."""
         with torch.inference_mode():
             x = torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1)
             mean = self.model.mean(x)[0]
             value = float(self.model.value(x)[0])
             if deterministic:
-                raw = mean
-                log_prob = float('nan')
-                if self.config.eval_expected_action:
-                    action = expected_clipped_action(mean, self.model.log_std.exp(),
-                                                     self._low_t, self._high_t)
-                    return Act(action.numpy().astype(np.float32),
-                               raw.numpy().astype(np.float32), log_prob, value)
+                raw, log_prob = mean, float('nan')
+                action = self._eval_action(mean)
             else:
                 noise = torch.randn(mean.shape, generator=self.generator)
                 log_std = self.model.log_std
@@ -94,8 +90,19 @@ class PPOLearner:
                 # log N(mean + std * noise; mean, std), without recomputing (raw - mean) / std
                 log_prob = float((-0.5 * noise * noise - log_std).sum()) - _HALF_LOG_2PI * len(
                     noise)
-        raw_np = raw.numpy().astype(np.float32)
-        return Act(np.clip(raw_np, self._low, self._high), raw_np, log_prob, value)
+                action = (self.model.to_box(raw) if self.model.squashed
+                          else torch.clamp(raw, self._low_t, self._high_t))
+            return Act(action.numpy().astype(np.float32), raw.numpy().astype(np.float32),
+                       log_prob, value)
+
+    def _eval_action(self, mean: torch.Tensor) -> torch.Tensor:
+        """The deterministic action for the Gaussian mean over raw actions (see PPOConfig)."""
+        if self.model.squashed:
+            return self.model.to_box(mean)  # tanh(mu): the median of the sampled actions
+        if self.config.eval_expected_action:
+            return expected_clipped_action(mean, self.model.log_std.exp(), self._low_t,
+                                           self._high_t)
+        return torch.clamp(mean, self._low_t, self._high_t)
 
     def value(self, obs: np.ndarray) -> float:
         """V(obs) under the current value function."""

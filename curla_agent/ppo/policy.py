@@ -28,9 +28,10 @@ def _mlp(in_dim: int, hidden: tuple[int, ...]) -> nn.Sequential:
 class ActorCritic(nn.Module):
     """pi(a|s) = N(mean(s), diag(exp(log_std))^2) and V(s), with no shared layers.
 
-    mean(s) = low + (tanh(W h_pi(s) + b) + 1) / 2 * (high - low) lies inside the action box;
-    log_std is one learnable vector that does not depend on the state, starting at
-    log(initial_std).
+    Clipped (the reference): mean(s) = low + (tanh(W h_pi(s) + b) + 1) / 2 * (high - low)
+    lies inside the action box and the env gets clip(a). Squashed (an option): mean(s) =
+    W h_pi(s) + b and the env gets low + (tanh(a) + 1) / 2 * (high - low). log_std is one
+    learnable vector that does not depend on the state, starting at log(initial_std).
     """
 
     def __init__(self, config: PPOConfig, generator: torch.Generator | None = None):
@@ -47,6 +48,7 @@ class ActorCritic(nn.Module):
         # low + (t + 1) / 2 * (high - low) == center + half_range * t: one fused op.
         self.register_buffer('action_center', (high + low) / 2)
         self.register_buffer('action_half_range', (high - low) / 2)
+        self.squashed = config.action_distribution == 'squashed'
         self._init_weights(config, generator)
 
     def _init_weights(self, config: PPOConfig, generator: torch.Generator | None) -> None:
@@ -63,10 +65,18 @@ class ActorCritic(nn.Module):
             generator=generator,
         )
 
+    def to_box(self, u: torch.Tensor) -> torch.Tensor:
+        """Map onto [low, high] through tanh: center + half_range * tanh(u)."""
+        return torch.addcmul(self.action_center, self.action_half_range, torch.tanh(u))
+
     def mean(self, obs: torch.Tensor) -> torch.Tensor:
-        """Deterministic action: the tanh-scaled mean mapped onto [low, high]."""
-        squashed = torch.tanh(self.mean_head(self.pi_body(obs)))
-        return torch.addcmul(self.action_center, self.action_half_range, squashed)
+        """Mean of the Gaussian over raw actions (the deterministic action's source).
+
+        Clipped: the tanh-scaled head output, in [low, high]. Squashed: the head output
+        itself (unbounded, before tanh).
+        """
+        head = self.mean_head(self.pi_body(obs))
+        return head if self.squashed else self.to_box(head)
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
         """V(s), shape (batch,)."""
