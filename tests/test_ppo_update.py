@@ -139,6 +139,17 @@ def test_checkpoint_errors(tmp_path):
     path = PPOLearner(TINY).save(tmp_path / 'a.pt')
     with pytest.raises(CheckpointError, match='pi_hidden'):
         PPOLearner(dataclasses.replace(TINY, pi_hidden=(9,))).load(path)
+    # same shapes, but the mean head means something else under the other distribution
+    with pytest.raises(CheckpointError, match='action_distribution=clipped vs squashed'):
+        PPOLearner(dataclasses.replace(TINY, action_distribution='squashed')).load(path)
+    # a checkpoint from before the field existed is a clipped one
+    old = torch.load(path, weights_only=True)
+    del old['config']['action_distribution']
+    torch.save(old, tmp_path / 'old.pt')
+    PPOLearner(TINY).load(tmp_path / 'old.pt')
+    with pytest.raises(CheckpointError, match='action_distribution'):
+        PPOLearner(dataclasses.replace(TINY, action_distribution='squashed')).load(
+            tmp_path / 'old.pt')
     # weights_only refuses arbitrary pickled objects
     torch.save({'format': 'curla_agent.ppo/1', 'x': object()}, tmp_path / 'evil.pt')
     with pytest.raises(CheckpointError, match='cannot read'):

@@ -14,9 +14,11 @@ from curla_agent.ppo.config import PPOConfig
 from curla_agent.ppo.policy import _HALF_LOG_2PI, ActorCritic
 from curla_agent.ppo.update import Rollout, ppo_update
 
-# Config fields that fix tensor shapes: a checkpoint must agree on these to be loaded.
-_SHAPE_FIELDS = ('z_dim', 'n_measurements', 'action_low', 'action_high', 'pi_hidden',
-                 'vf_hidden')
+# Config fields a checkpoint must agree on to be loaded: the tensor shapes, and what the
+# mean head's output means. Checkpoints from before a field existed count as its default.
+_MATCH_FIELDS = ('z_dim', 'n_measurements', 'action_low', 'action_high', 'pi_hidden',
+                 'vf_hidden', 'action_distribution')
+_MATCH_DEFAULTS = {'action_distribution': 'clipped'}
 
 
 class Act(NamedTuple):
@@ -190,7 +192,8 @@ class PPOLearner:
             )
         saved = state['config']
         mine = dataclasses.asdict(self.config)
-        wrong = {k: (saved.get(k), mine[k]) for k in _SHAPE_FIELDS
+        saved = {**_MATCH_DEFAULTS, **saved}
+        wrong = {k: (saved.get(k), mine[k]) for k in _MATCH_FIELDS
                  if tuple_if_list(saved.get(k)) != tuple_if_list(mine[k])}
         if wrong:
             raise CheckpointError(

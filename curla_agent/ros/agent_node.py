@@ -32,7 +32,8 @@ from curla_sim.ros.join import StampJoin
 
 # PPOConfig fields exposed as parameters (fixed after start: the networks depend on them).
 PPO_PARAMS = ('lr', 'horizon', 'batch_size', 'epochs', 'gamma', 'gae_lambda', 'clip_eps',
-              'entropy_coef', 'value_coef', 'initial_std', 'z_dim', 'max_grad_norm')
+              'entropy_coef', 'value_coef', 'initial_std', 'z_dim', 'max_grad_norm',
+              'action_distribution')
 MEASUREMENTS = ('steer', 'throttle', 'speed_mps')
 CHECKPOINT_NAME = 'agent.pt'
 
