@@ -193,6 +193,39 @@ def test_training_lowers_the_loss_and_resume_continues(tmp_path):
 
 
 @pytest.mark.unit
+def test_export_ships_the_best_epoch_and_keeps_the_other_report_entries(tmp_path):
+    from curla_agent.vae.commands import ship_run
+    from curla_agent.vae.model import VAE
+
+    _tiny_dataset(tmp_path / 'ds')
+    cfg = VAEConfig(**{**TINY, 'target': 'segmentation'}, max_epochs=2)
+    result = train(cfg, tmp_path / 'ds', tmp_path / 'run', progress=False)
+    docs = tmp_path / 'docs'
+    docs.mkdir()
+    (docs / 'vae_eval.json').write_text(json.dumps({'rgb': {'kl': 1.0}, 'timings': {}}))
+    figures = ship_run(tmp_path / 'run', tmp_path / 'ds', tmp_path / 'w', docs)
+    report = json.loads((docs / 'vae_eval.json').read_text())
+    assert report['rgb'] == {'kl': 1.0} and 'timings' in report   # other entries kept
+    entry = report['segmentation']
+    assert entry == json.loads(json.dumps(figures))
+    assert (entry['epochs'], entry['best_epoch']) == (2, result.best_epoch)
+    assert len(entry['val_loss_by_epoch']) == 2 and 0.0 <= entry['pixel_accuracy'] <= 1.0
+    assert (docs / 'images' / 'vae_segmentation_reconstructions.png').stat().st_size > 0
+    assert (docs / 'images' / 'vae_segmentation_traversals.png').stat().st_size > 0
+    # the shipped files are best.pt in float16, and the encoder loads from them
+    best = VAE(cfg)
+    best.load_state_dict(torch.load(tmp_path / 'run' / 'best.pt', weights_only=True))
+    shipped = weights_io.load_vae('segmentation', tmp_path / 'w' / 'segmentation_encoder.pt',
+                                  tmp_path / 'w' / 'segmentation_decoder.pt')
+    for key, value in best.state_dict().items():
+        torch.testing.assert_close(shipped.state_dict()[key], value.half().float(),
+                                   rtol=0, atol=0)
+    assert load_encoder(path=tmp_path / 'w' / 'segmentation_encoder.pt').z_dim == 4
+    with pytest.raises(weights_io.WeightsError, match='no best.pt'):
+        ship_run(tmp_path / 'ds', tmp_path / 'ds', tmp_path / 'w', docs)
+
+
+@pytest.mark.unit
 def test_early_stopping_stops_after_patience(tmp_path):
     _tiny_dataset(tmp_path / 'ds')
     # lr 0 never improves after epoch 1, so patience 2 stops at epoch 3.

@@ -1,4 +1,4 @@
-"""`curla vae ...` subcommands: collect, train, eval, bench, rebuild.
+"""`curla vae ...` subcommands: collect, train, eval, bench, export, rebuild.
 
 Registration only builds parsers; torch, pybullet and rclpy are imported in the handlers.
 """
@@ -50,6 +50,18 @@ def register(subparsers) -> None:
                    help='what runs the network (default onnxruntime, as the encoder node)')
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.set_defaults(handler=_bench)
+
+    p = sub.add_parser('export', help="a training run's best epoch as the shipped weights, "
+                       'with its figures and pictures')
+    p.add_argument('--run', type=Path, required=True, help='run directory of `vae train`')
+    p.add_argument('--data', type=Path, default=REPO_ROOT / 'data' / 'vae' / 'dataset',
+                   help='dataset whose validation split the figures use')
+    p.add_argument('--weights-out', type=Path, default=None,
+                   help='default: curla_agent/vae/weights (the shipped files)')
+    p.add_argument('--docs', type=Path, default=REPO_ROOT / 'docs',
+                   help="vae_eval.json (this target's entry) here, the PNGs into DOCS/images")
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.set_defaults(handler=_export)
 
     p = sub.add_parser('rebuild', help='collect + train both targets + export shipped weights')
     _collect_args(p)
@@ -189,34 +201,64 @@ def _bench(args) -> int:
     return 0
 
 
+def ship_run(run: Path, data_dir: Path, weights_out: Path | None, docs: Path) -> dict:
+    """Export `run`'s best epoch as float16 weights, evaluate those, draw their pictures.
+
+    Writes `{target}_encoder.pt` / `_decoder.pt` into weights_out (default: the shipped
+    files), the PNGs into docs/images, and this target's entry of docs/vae_eval.json (the
+    other entries are kept). Returns that entry.
+    """
+    import torch
+
+    from curla_agent.vae import weights_io
+    from curla_agent.vae.config import VAEConfig
+    from curla_agent.vae.model import VAE
+
+    run = Path(run)
+    if not (run / 'best.pt').is_file():
+        raise weights_io.WeightsError(f'{run} has no best.pt: not a `curla vae train` run, or '
+                                      'no epoch has finished yet')
+    cfg = VAEConfig.from_dict(json.loads((run / 'config.json').read_text()))
+    state = torch.load(run / 'checkpoint.pt', map_location='cpu', weights_only=True)
+    model = VAE(cfg)
+    model.load_state_dict(torch.load(run / 'best.pt', map_location='cpu', weights_only=True))
+    counters = {'epochs': int(state['epoch']), 'best_epoch': int(state['best_epoch']),
+                'stopped_early': int(state['bad_epochs']) >= cfg.patience}
+    paths = weights_io.export(model.eval(), weights_out or weights_io.WEIGHTS_DIR, counters)
+    # Figures of the shipped (float16) weights, and the pictures of them.
+    shipped = weights_io.load_vae(cfg.target, paths['encoder'], paths['decoder'])
+    figures = _eval_model(shipped, data_dir, 'val', Path(docs) / 'images')
+    for key in ('grid_png', 'traversals_png'):
+        figures[key] = os.path.relpath(figures[key], REPO_ROOT)
+    figures.update(counters, run=str(run),
+                   val_loss_by_epoch=[round(h['val_loss'], 1) for h in state['history']])
+    _update_report(Path(docs), {cfg.target.value: figures})
+    return figures
+
+
+def _update_report(docs: Path, entries: dict) -> dict:
+    path = docs / 'vae_eval.json'
+    report = json.loads(path.read_text()) if path.exists() else {}
+    report.update(entries)
+    docs.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(report, indent=2) + '\n')
+    return report
+
+
+def _export(args) -> int:
+    print_result(ship_run(args.run, args.data, args.weights_out, args.docs), args.json)
+    return 0
+
+
 def _rebuild(args) -> int:
-    import shutil
-
     from curla_agent.vae.collect import collect
-    from curla_agent.vae.weights_io import WEIGHTS_DIR, load_vae
 
-    timings = {}
     t0 = time.monotonic()
     collect(_collect_config(args), args.data, progress=not args.no_progress)
-    timings['collect_seconds'] = round(time.monotonic() - t0, 1)
-    weights_out = args.weights_out or WEIGHTS_DIR
-    weights_out.mkdir(parents=True, exist_ok=True)
-    report = {}
+    entries = {'timings': {'collect_seconds': round(time.monotonic() - t0, 1)}}
     for target in args.targets:
         result = _train_one(args, target, args.runs / target)
-        for part in ('encoder', 'decoder'):
-            shutil.copyfile(result['weights'][part], weights_out / f'{target}_{part}.pt')
-        model = load_vae(target, weights_out / f'{target}_encoder.pt',
-                         weights_out / f'{target}_decoder.pt')
-        # Figures of the shipped (float16) weights, and the pictures of them.
-        report[target] = _eval_model(model, args.data, 'val', args.docs / 'images')
-        report[target].update(epochs=result['epochs'], best_epoch=result['best_epoch'],
-                              train_seconds=round(result['train_seconds'], 1))
-    for figures in report.values():
-        for key in ('grid_png', 'traversals_png'):
-            figures[key] = os.path.relpath(figures[key], REPO_ROOT)
-    report['timings'] = timings
-    args.docs.mkdir(parents=True, exist_ok=True)
-    (args.docs / 'vae_eval.json').write_text(json.dumps(report, indent=2) + '\n')
-    print(json.dumps(report, indent=2))
+        entries[target] = ship_run(args.runs / target, args.data, args.weights_out, args.docs)
+        entries[target]['train_seconds'] = round(result['train_seconds'], 1)
+    print(json.dumps(_update_report(args.docs, entries), indent=2))
     return 0
