@@ -70,9 +70,8 @@ class PPOLearner:
         )
         self.n_updates = 0
         self.n_transitions = 0
-        self._low = np.asarray(self.config.action_low, np.float32)
-        self._high = np.asarray(self.config.action_high, np.float32)
-        self._low_t, self._high_t = torch.from_numpy(self._low), torch.from_numpy(self._high)
+        self._low_t = torch.tensor(self.config.action_low, dtype=torch.float32)
+        self._high_t = torch.tensor(self.config.action_high, dtype=torch.float32)
 
     # -- acting ---------------------------------------------------------------------------
 
@@ -190,9 +189,8 @@ class PPOLearner:
                 f"not a curla_agent PPO checkpoint (format {state.get('format')!r}, "
                 "expected 'curla_agent.ppo/1')"
             )
-        saved = state['config']
+        saved = {**_MATCH_DEFAULTS, **state['config']}
         mine = dataclasses.asdict(self.config)
-        saved = {**_MATCH_DEFAULTS, **saved}
         wrong = {k: (saved.get(k), mine[k]) for k in _MATCH_FIELDS
                  if tuple_if_list(saved.get(k)) != tuple_if_list(mine[k])}
         if wrong:
