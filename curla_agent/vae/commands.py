@@ -252,13 +252,19 @@ def _export(args) -> int:
 
 def _rebuild(args) -> int:
     from curla_agent.vae.collect import collect
+    from curla_agent.vae.train import train
 
     t0 = time.monotonic()
     collect(_collect_config(args), args.data, progress=not args.no_progress)
     entries = {'timings': {'collect_seconds': round(time.monotonic() - t0, 1)}}
     for target in args.targets:
-        result = _train_one(args, target, args.runs / target)
+        # train() alone: ship_run evaluates and exports the best epoch (_train_one would
+        # do both a second time).
+        t0 = time.monotonic()
+        train(_vae_config(args, target), args.data, args.runs / target,
+              progress=not args.no_progress)
+        train_seconds = round(time.monotonic() - t0, 1)
         entries[target] = ship_run(args.runs / target, args.data, args.weights_out, args.docs)
-        entries[target]['train_seconds'] = round(result['train_seconds'], 1)
+        entries[target]['train_seconds'] = train_seconds
     print(json.dumps(_update_report(args.docs, entries), indent=2))
     return 0
