@@ -6,6 +6,7 @@ import torch
 
 from curla_agent.errors import CheckpointError, ConfigError, CurlaAgentError
 from curla_agent.ppo import PPOConfig, PPOLearner, clipped_surrogate, normalize_advantages
+from curla_agent.ppo.update import LOSS_TERMS, ppo_loss_grads
 
 torch.set_num_threads(1)
 
@@ -26,23 +27,118 @@ def fill(learner, seed=1, n=None):
 
 @pytest.mark.unit
 def test_clipped_surrogate_hand_cases():
-    ratio = torch.tensor([1.5, 0.5, 1.0, 1.1, 0.5, 1.5], requires_grad=True)
-    adv = torch.tensor([1.0, 1.0, -1.0, -1.0, -1.0, -1.0])
-    pg_loss, pg_loss1, pg_loss2 = clipped_surrogate(ratio, adv, 0.2)
-    np.testing.assert_allclose(pg_loss1.detach(), [-1.5, -0.5, 1.0, 1.1, 0.5, 1.5])
-    np.testing.assert_allclose(pg_loss2.detach(), [-1.2, -0.8, 1.0, 1.1, 0.8, 1.2], rtol=1e-6)
-    # per-sample max: [-1.2, -0.5, 1.0, 1.1, 0.8, 1.5] -> mean 2.7 / 6
-    assert pg_loss.item() == pytest.approx(0.45)
-    pg_loss.backward()
+    ratio = np.array([1.5, 0.5, 1.0, 1.1, 0.5, 1.5], np.float32)
+    adv = np.array([1.0, 1.0, -1.0, -1.0, -1.0, -1.0], np.float32)
+    # per sample -A*r: [-1.5, -0.5, 1.0, 1.1, 0.5, 1.5]; -A*clip(r): [-1.2, -0.8, 1.0, 1.1,
+    # 0.8, 1.2]; max: [-1.2, -0.5, 1.0, 1.1, 0.8, 1.5] -> mean 2.7 / 6
+    loss, d_ratio = clipped_surrogate(ratio, adv, 0.2)
+    assert loss == pytest.approx(0.45)
     # clipped where the objective would gain (1.5 with A>0; 0.5 with A<0): no gradient
-    np.testing.assert_allclose(ratio.grad, [0, -1 / 6, 1 / 6, 1 / 6, 0, 1 / 6], atol=1e-7)
+    np.testing.assert_allclose(d_ratio, [0, -1 / 6, 1 / 6, 1 / 6, 0, 1 / 6], atol=1e-7)
 
 
 @pytest.mark.unit
 def test_advantages_normalized_per_rollout():
-    out = normalize_advantages(torch.tensor([1.0, 2.0, 3.0, 6.0]))
+    out = normalize_advantages(np.array([1.0, 2.0, 3.0, 6.0]))
     # mean 3, population std sqrt(3.5)
     np.testing.assert_allclose(out, np.array([-2, -1, 0, 3]) / np.sqrt(3.5), rtol=1e-6)
+
+
+def autograd_loss(head, value, log_std, actions, old_log_probs, adv, returns, config):
+    """The PPO loss written with torch ops, differentiated by autograd: the oracle."""
+    if config.action_distribution == 'squashed':
+        mean = head
+    else:
+        low, high = torch.tensor(config.action_low), torch.tensor(config.action_high)
+        mean = low + (torch.tanh(head) + 1) / 2 * (high - low)
+    normal = torch.distributions.Normal(mean, log_std.exp())
+    log_ratio = normal.log_prob(actions).sum(-1) - old_log_probs
+    ratio = log_ratio.exp()
+    surrogate = torch.min(ratio * adv, ratio.clamp(1 - config.clip_eps, 1 + config.clip_eps) * adv)
+    policy_loss = -surrogate.mean()
+    value_loss = ((value - returns) ** 2).mean()
+    entropy = normal.entropy().sum(-1).mean()
+    loss = policy_loss + config.value_coef * value_loss - config.entropy_coef * entropy
+    approx_kl = ((ratio - 1) - log_ratio).mean()
+    clip_fraction = ((ratio - 1).abs() > config.clip_eps).double().mean()
+    return loss, [policy_loss, value_loss, entropy, approx_kl, clip_fraction, loss]
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('distribution', ['clipped', 'squashed'])
+def test_loss_gradients_match_autograd(distribution):
+    config = dataclasses.replace(PPOConfig(), action_distribution=distribution, value_coef=0.7,
+                                 entropy_coef=0.05)
+    rng = np.random.default_rng(3)
+    batch = 64
+    head = rng.normal(0, 1, (batch, 2))
+    log_std = np.log([0.5, 0.3])
+    actions = rng.normal(0, 0.6, (batch, 2))
+    adv = rng.normal(0, 1, batch)
+    value, returns = rng.normal(0, 1, batch), rng.normal(0, 1, batch)
+    # old log-probs near the new ones, so that ratios fall inside and on both sides of the
+    # clip range
+    new_log_prob = torch.distributions.Normal(
+        torch.tensor(head) if distribution == 'squashed' else torch.tensor(
+            [-1.0, 0.0]) + (torch.tanh(torch.tensor(head)) + 1) / 2 * torch.tensor([2.0, 1.0]),
+        torch.tensor(np.exp(log_std))).log_prob(torch.tensor(actions)).sum(-1).numpy()
+    old = new_log_prob + rng.normal(0, 0.25, batch)
+    f32 = [np.asarray(x, np.float32) for x in (head, value, log_std, actions, old, adv,
+                                               returns)]
+    got = ppo_loss_grads(*f32, config)
+    t = [torch.tensor(x, dtype=torch.float64, requires_grad=(i in (0, 1, 2)))
+         for i, x in enumerate(f32)]
+    loss, terms = autograd_loss(*t, config)
+    loss.backward()
+    assert 0.2 < got.terms[LOSS_TERMS.index('clip_fraction')] < 0.8
+    np.testing.assert_allclose(got.terms, [float(x.detach()) for x in terms], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got.d_head, t[0].grad, rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(got.d_value, t[1].grad, rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(got.d_log_std, t[2].grad, rtol=1e-4, atol=1e-7)
+
+
+def autograd_update(learner, optimizer, last_obs):
+    """One update done the plain way: autograd through the torch modules, and an Adam over
+    the separate parameters."""
+    from curla_agent.ppo.buffer import compute_gae
+
+    cfg, model, buf = learner.config, learner.model, learner.buffer
+    n = len(buf)
+    last_value = 0.0 if buf.dones[n - 1] else learner.value(last_obs)
+    adv, ret = compute_gae(buf.rewards[:n], buf.values[:n], buf.dones[:n], last_value,
+                           cfg.gamma, cfg.gae_lambda)
+    obs, actions = torch.from_numpy(buf.obs[:n]), torch.from_numpy(buf.actions[:n])
+    old = torch.from_numpy(buf.log_probs[:n])
+    adv = torch.from_numpy(normalize_advantages(adv.astype(np.float32)))
+    ret = torch.from_numpy(ret.astype(np.float32))
+    for _ in range(cfg.epochs):
+        order = torch.randperm(n, generator=learner.generator)
+        for start in range(0, n, cfg.batch_size):
+            i = order[start:start + cfg.batch_size]
+            head = model.mean_head(model.pi_body(obs[i]))
+            loss, _ = autograd_loss(head, model.value(obs[i]), model.log_std, actions[i],
+                                    old[i], adv[i], ret[i], cfg)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+    buf.clear()
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('distribution', ['clipped', 'squashed'])
+def test_update_matches_autograd_update(distribution):
+    cfg = dataclasses.replace(TINY, action_distribution=distribution, pi_hidden=(8, 5),
+                              lr=1e-2)
+    fast, slow = PPOLearner(cfg), PPOLearner(cfg)
+    adam = torch.optim.Adam(slow.model.parameters(), lr=cfg.lr)
+    for seed in (1, 2):  # two updates: the second starts from moved weights and Adam state
+        fast.update(fill(fast, seed=seed))
+        autograd_update(slow, adam, fill(slow, seed=seed))
+    moved = 0.0
+    for (name, a), b in zip(fast.model.named_parameters(), slow.model.parameters(), strict=True):
+        np.testing.assert_allclose(a.detach(), b.detach(), rtol=1e-4, atol=1e-5, err_msg=name)
+        moved = max(moved, float((a - PPOLearner(cfg).model.state_dict()[name]).abs().max()))
+    assert moved > 1e-3  # the updates did change the weights
 
 
 @pytest.mark.unit
@@ -227,3 +323,26 @@ def test_squashed_policy_maps_samples_through_tanh_and_acts_with_tanh_of_mu():
     with pytest.raises(ConfigError, match="action_distribution must be one of clipped, "
                                           "squashed, got 'beta'"):
         PPOLearner(dataclasses.replace(TINY, action_distribution='beta'))
+
+
+@pytest.mark.unit
+def test_checkpoint_with_per_parameter_adam_state_loads_into_the_flat_layout(tmp_path):
+    a = PPOLearner(TINY)
+    a.update(fill(a))
+    state = a.state_dict()
+    # the layout before the flat parameter: one Adam entry per parameter, in order
+    flat = state['optimizer']['state'][0]
+    sizes = [p.numel() for p in a.model.parameters()]
+    old_state = {}
+    for i, (avg, avg_sq) in enumerate(zip(flat['exp_avg'].split(sizes),
+                                          flat['exp_avg_sq'].split(sizes), strict=True)):
+        old_state[i] = {'step': flat['step'].clone(), 'exp_avg': avg.clone(),
+                        'exp_avg_sq': avg_sq.clone()}
+    group = {**state['optimizer']['param_groups'][0], 'params': list(range(len(sizes)))}
+    state['optimizer'] = {'state': old_state, 'param_groups': [group]}
+    torch.save(state, tmp_path / 'old.pt')
+    b = PPOLearner(dataclasses.replace(TINY, seed=5))
+    b.load(tmp_path / 'old.pt')
+    for key in ('exp_avg', 'exp_avg_sq', 'step'):
+        assert torch.equal(b.optimizer.state_dict()['state'][0][key], flat[key]), key
+    assert a.update(fill(a, seed=3)) == b.update(fill(b, seed=3))

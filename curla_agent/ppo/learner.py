@@ -11,7 +11,7 @@ from curla_agent.errors import CheckpointError, CurlaAgentError
 from curla_agent.ppo.buffer import RolloutBuffer, compute_gae
 from curla_agent.ppo.checkpoint import load_checkpoint, save_checkpoint
 from curla_agent.ppo.config import PPOConfig
-from curla_agent.ppo.policy import _HALF_LOG_2PI, ActorCritic
+from curla_agent.ppo.policy import HALF_LOG_2PI, ActorCritic, flatten_parameters
 from curla_agent.ppo.update import Rollout, ppo_update
 
 # Config fields a checkpoint must agree on to be loaded: the tensor shapes, and what the
@@ -63,8 +63,10 @@ class PPOLearner:
         self.config = (config or PPOConfig()).validate()
         self.generator = torch.Generator().manual_seed(self.config.seed)
         self.model = ActorCritic(self.config, self.generator)
-        # fused Adam: about 10-35 % faster updates on CPU here (bench: curla agent bench).
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.config.lr, fused=True)
+        # One fused Adam over all parameters as one flat tensor: the fastest update on this
+        # CPU (bench: curla agent bench). The module's parameters are views of it.
+        self.flat_parameters = flatten_parameters(self.model)
+        self.optimizer = torch.optim.Adam([self.flat_parameters], lr=self.config.lr, fused=True)
         self.buffer = RolloutBuffer(
             self.config.horizon, self.config.obs_dim, self.config.action_dim
         )
@@ -89,7 +91,7 @@ class PPOLearner:
                 log_std = self.model.log_std
                 raw = torch.addcmul(mean, log_std.exp(), noise)
                 # log N(mean + std * noise; mean, std), without recomputing (raw - mean) / std
-                log_prob = float((-0.5 * noise * noise - log_std).sum()) - _HALF_LOG_2PI * len(
+                log_prob = float((-0.5 * noise * noise - log_std).sum()) - HALF_LOG_2PI * len(
                     noise)
                 action = (self.model.to_box(raw) if self.model.squashed
                           else torch.clamp(raw, self._low_t, self._high_t))
@@ -150,10 +152,10 @@ class PPOLearner:
         )
         rollout = Rollout(
             obs=torch.from_numpy(buf.obs[:n].copy()),
-            actions=torch.from_numpy(buf.actions[:n].copy()),
-            log_probs=torch.from_numpy(buf.log_probs[:n].copy()),
-            advantages=torch.from_numpy(advantages.astype(np.float32)),
-            returns=torch.from_numpy(returns.astype(np.float32)),
+            actions=buf.actions[:n].copy(),
+            log_probs=buf.log_probs[:n].copy(),
+            advantages=advantages.astype(np.float32),
+            returns=returns.astype(np.float32),
         )
         metrics = ppo_update(self.model, self.optimizer, rollout, self.config, self.generator)
         self.n_updates += 1
@@ -199,7 +201,7 @@ class PPOLearner:
                 + ', '.join(f'{k}={v[0]} vs {v[1]}' for k, v in wrong.items())
             )
         self.model.load_state_dict(state['model'])
-        self.optimizer.load_state_dict(state['optimizer'])
+        self.optimizer.load_state_dict(flat_optimizer_state(state['optimizer']))
         self.generator.set_state(state['generator'])
         self.n_updates = int(state['n_updates'])
         self.n_transitions = int(state['n_transitions'])
@@ -221,3 +223,22 @@ class PPOLearner:
 def tuple_if_list(value):
     """Normalize list/tuple config values so a round trip compares equal."""
     return tuple(value) if isinstance(value, list | tuple) else value
+
+
+def flat_optimizer_state(state: dict) -> dict:
+    """Adam's state for the one flat parameter, from either checkpoint layout.
+
+    Checkpoints from before the flat layout hold one state entry per parameter, in
+    `parameters()` order; their moments are concatenated in that order.
+    """
+    groups = state['param_groups']
+    if len(groups) != 1 or len(groups[0]['params']) == 1:
+        return state
+    per_param = [state['state'][i] for i in groups[0]['params'] if i in state['state']]
+    flat = {}
+    if per_param:
+        flat[0] = {'step': per_param[0]['step']}
+        for key in ('exp_avg', 'exp_avg_sq'):
+            flat[0][key] = torch.cat([entry[key].reshape(-1) for entry in per_param])
+    return {'state': flat, 'param_groups': [{**groups[0], 'params': [0]}]}
+
