@@ -137,7 +137,7 @@ def test_update_matches_autograd_update(distribution):
     moved = 0.0
     for (name, a), b in zip(fast.model.named_parameters(), slow.model.parameters(), strict=True):
         np.testing.assert_allclose(a.detach(), b.detach(), rtol=1e-4, atol=1e-5, err_msg=name)
-        moved = max(moved, float((a - PPOLearner(cfg).model.state_dict()[name]).abs().max()))
+        moved = max(moved, float((a.detach() - PPOLearner(cfg).model.state_dict()[name]).abs().max()))
     assert moved > 1e-3  # the updates did change the weights
 
 

@@ -110,3 +110,20 @@ def test_bench_reports_percentiles(weights):
     assert figures['iterations'] == 20
     assert 0 < figures['network_only_ms_p50'] <= figures['encode_ms_p50']
     assert figures['encode_ms_p50'] <= figures['encode_ms_p99']
+
+
+@pytest.mark.unit
+def test_bench_command_times_each_thread_count_and_leads_with_the_fastest(weights, capsys):
+    import json
+
+    from curla_trainer.cli import main
+
+    assert main(['vae', 'bench', '--weights', str(weights), '--threads', '1', '2',
+                 '--iterations', '10', '--json']) == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert sorted(figures['by_threads']) == ['1', '2']
+    fastest = min(figures['by_threads'].items(), key=lambda kv: kv[1]['encode_ms_p50'])
+    assert figures['threads'] == int(fastest[0])
+    assert figures['encode_ms_p50'] == pytest.approx(fastest[1]['encode_ms_p50'], abs=1e-3)
+    with pytest.raises(SystemExit, match='--threads must be >= 1'):
+        main(['vae', 'bench', '--weights', str(weights), '--threads', '0'])

@@ -45,7 +45,10 @@ def register(subparsers) -> None:
     p.add_argument('--weights', type=Path, help='encoder .pt; default: shipped --target')
     p.add_argument('--target', choices=TARGETS, default='segmentation')
     p.add_argument('--iterations', type=int, default=1000)
-    p.add_argument('--threads', type=int, default=1)
+    p.add_argument('--threads', type=int, nargs='+', default=None,
+                   help='thread counts to time (default: 1, as the encoder node runs, '
+                        'and 2 when this machine has 2 CPUs or more); the headline figures '
+                        'are the fastest')
     p.add_argument('--backend', choices=('onnxruntime', 'torch'), default='onnxruntime',
                    help='what runs the network (default onnxruntime, as the encoder node)')
     p.add_argument('--json', action='store_true', help='print one JSON object')
@@ -189,14 +192,25 @@ def _eval(args) -> int:
 
 
 def _bench(args) -> int:
+    import os
+
     from curla_agent.ros.encoder_node import bench_encode
     from curla_agent.vae.encoder import load_encoder
 
-    encoder = load_encoder(args.target, args.weights, threads=args.threads,
-                           backend=args.backend)
-    figures = bench_encode(encoder, args.iterations)
-    figures.update(threads=args.threads, target=encoder.cfg.target.value,
-                   backend=encoder.backend.value, target_p50_ms=2.0)
+    counts = args.threads or sorted({1, min(2, len(os.sched_getaffinity(0)))})
+    if min(counts) < 1:
+        raise SystemExit(f'--threads must be >= 1, got {counts}')
+    by_threads = {}
+    for threads in counts:
+        encoder = load_encoder(args.target, args.weights, threads=threads,
+                               backend=args.backend)
+        by_threads[threads] = bench_encode(encoder, args.iterations)
+    best = min(by_threads, key=lambda n: by_threads[n]['encode_ms_p50'])
+    figures = {**by_threads[best], 'threads': best,
+               'by_threads': {str(n): {k: round(v, 3) for k, v in f.items()}
+                              for n, f in by_threads.items()},
+               'target': encoder.cfg.target.value, 'backend': encoder.backend.value,
+               'target_p50_ms': 2.0, 'cpus': len(os.sched_getaffinity(0))}
     print_result(figures, args.json)
     return 0
 
