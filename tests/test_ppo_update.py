@@ -134,10 +134,10 @@ def test_update_matches_autograd_update(distribution):
     for seed in (1, 2):  # two updates: the second starts from moved weights and Adam state
         fast.update(fill(fast, seed=seed))
         autograd_update(slow, adam, fill(slow, seed=seed))
-    moved = 0.0
+    moved, start = 0.0, PPOLearner(cfg).model.state_dict()
     for (name, a), b in zip(fast.model.named_parameters(), slow.model.parameters(), strict=True):
         np.testing.assert_allclose(a.detach(), b.detach(), rtol=1e-4, atol=1e-5, err_msg=name)
-        moved = max(moved, float((a.detach() - PPOLearner(cfg).model.state_dict()[name]).abs().max()))
+        moved = max(moved, float((a.detach() - start[name]).abs().max()))
     assert moved > 1e-3  # the updates did change the weights
 
 
