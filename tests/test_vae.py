@@ -181,6 +181,7 @@ def test_training_lowers_the_loss_and_resume_continues(tmp_path):
     history = json.loads((tmp_path / 'resumed' / 'history.json').read_text())['history']
     assert [h['epoch'] for h in history] == [1, 2, 3, 4, 5]
     assert [h['step'] for h in history] == [4, 8, 12, 16, 20]
+    assert all(h['seconds'] > 0 for h in history)
     straight = train(cfg5, tmp_path / 'ds', tmp_path / 'straight', progress=False)
     a = torch.load(tmp_path / 'resumed' / 'checkpoint.pt', weights_only=True)['model']
     b = torch.load(tmp_path / 'straight' / 'checkpoint.pt', weights_only=True)['model']

@@ -5,7 +5,7 @@ Output directory OUT::
     OUT/config.json       the VAEConfig used (a resume must use the same one)
     OUT/checkpoint.pt     latest state: model, optimizer, counters, history, RNG (per epoch)
     OUT/best.pt           model state dict at the best validation loss (float32)
-    OUT/history.json      per-epoch train / val reconstruction and KL
+    OUT/history.json      per-epoch train / val reconstruction and KL, wall seconds
     OUT/tb/               TensorBoard scalars train/* and val/* (recon, kl, loss)
 
 Every file is written to a temporary name and moved into place with os.replace, so an
@@ -16,6 +16,7 @@ at the next epoch with the same epoch and step counters.
 import json
 import math
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -135,6 +136,7 @@ def train(cfg: VAEConfig, data_dir: Path, out_dir: Path, progress: bool = True,
     try:
         while state['epoch'] < cfg.max_epochs and not stopped_early:
             epoch = state['epoch'] + 1
+            epoch_start = time.monotonic()
             model.train()
             rng = np.random.default_rng([cfg.seed, epoch])
             batches = data.batch_indices(len(train_split), cfg.batch_size, rng)[:max_batches]
@@ -162,7 +164,8 @@ def train(cfg: VAEConfig, data_dir: Path, out_dir: Path, progress: bool = True,
             state['epoch'] = epoch
             state['history'].append({'epoch': epoch, 'step': state['global_step'],
                                      **{f'train_{k}': v for k, v in train_means.items()},
-                                     **{f'val_{k}': float(v) for k, v in val.items()}})
+                                     **{f'val_{k}': float(v) for k, v in val.items()},
+                                     'seconds': round(time.monotonic() - epoch_start, 3)})
             if val['loss'] < state['best_val_loss'] - cfg.min_delta:
                 state.update(best_val_loss=float(val['loss']), best_epoch=epoch, bad_epochs=0)
                 save_atomic(model.state_dict(), out_dir / 'best.pt')
