@@ -59,6 +59,37 @@ class StepDecision(NamedTuple):
     """The episode was cut (step cap, abort), not ended by the task: bootstrap its value."""
 
 
+class SettleGate:
+    """True once a condition has held for `settle_s` without a break.
+
+    The trainer starts the first episode only after every lockstep topic has had both ends
+    for a while: one process seeing all endpoints does not mean the others' writers have
+    matched their readers yet, and a step 0 lost that way stalls the first episode.
+    """
+
+    def __init__(self, settle_s: float):
+        if settle_s < 0:
+            raise ConfigError(f'settle_s must be >= 0, got {settle_s}')
+        self.settle_s = settle_s
+        self._since: float | None = None
+        self.opened = False
+
+    def update(self, ready: bool, now: float) -> bool:
+        """Feed the condition at monotonic time `now`; return whether the gate is open.
+
+        Once open it stays open; a `ready=False` before then starts the wait over.
+        """
+        if self.opened:
+            return True
+        if not ready:
+            self._since = None
+        elif self._since is None:
+            self._since = now
+        if self._since is not None and now - self._since >= self.settle_s:
+            self.opened = True
+        return self.opened
+
+
 def _atomic_write(path: Path, text: str) -> None:
     tmp = path.with_suffix(path.suffix + '.tmp')
     tmp.write_text(text)

@@ -36,7 +36,7 @@ from curla_sim.track import get_track
 from curla_trainer.curriculum import CurriculumConfig, StartPolicy, SwitchMode
 from curla_trainer.episode import EpisodeRules, Termination
 from curla_trainer.rewards import RewardConfig
-from curla_trainer.trainer import TrainerConfig, TrainerCore
+from curla_trainer.trainer import SettleGate, TrainerConfig, TrainerCore
 
 _CUR, _RULES, _TR = CurriculumConfig(), EpisodeRules(), TrainerConfig()
 PARAMS = {
@@ -107,8 +107,7 @@ class TrainerNode(Node):
         self._pending = 0
         self._steps = 0
         self._ep_wall = time.monotonic()
-        self._started = False
-        self._ready_since: float | None = None
+        self._start_gate = SettleGate(self.p['settle_s'])
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.2, self._watchdog, clock=steady)
 
@@ -250,7 +249,7 @@ class TrainerNode(Node):
     # --- watchdog --------------------------------------------------------------------
     def _watchdog(self) -> None:
         now = time.monotonic()
-        if not self._started:
+        if not self._start_gate.opened:
             # Services up, and every lockstep topic has both ends: a step 0 published
             # before the encoder or the agent listens would stall the first episode.
             ready = (self._reset.service_is_ready() and self._sim_params.services_are_ready()
@@ -262,14 +261,7 @@ class TrainerNode(Node):
                      and self.count_subscribers(topics.STATUS) >= 2
                      and self.count_subscribers(topics.CONTROL) >= 1
                      and self.count_publishers(topics.CONTROL) >= 1)
-            if not ready:
-                self._ready_since = None
-            elif self._ready_since is None:
-                self._ready_since = now
-            elif now - self._ready_since >= self.p['settle_s']:
-                # This process seeing every end does not mean the sim's and the encoder's
-                # writers have matched their readers yet; a moment later they have.
-                self._started = True
+            if self._start_gate.update(ready, now):
                 self._start_next()
             return
         waited = now - self._phase_since
