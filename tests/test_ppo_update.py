@@ -120,15 +120,18 @@ def autograd_update(learner, optimizer, last_obs):
                                     old[i], adv[i], ret[i], cfg)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            if cfg.max_grad_norm > 0.0:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
             optimizer.step()
     buf.clear()
 
 
 @pytest.mark.unit
-@pytest.mark.parametrize('distribution', ['clipped', 'squashed'])
-def test_update_matches_autograd_update(distribution):
+@pytest.mark.parametrize('distribution, max_grad_norm', [('clipped', 0.0), ('squashed', 0.0),
+                                                         ('clipped', 0.05)])
+def test_update_matches_autograd_update(distribution, max_grad_norm):
     cfg = dataclasses.replace(TINY, action_distribution=distribution, pi_hidden=(8, 5),
-                              lr=1e-2)
+                              lr=1e-2, max_grad_norm=max_grad_norm)
     fast, slow = PPOLearner(cfg), PPOLearner(cfg)
     adam = torch.optim.Adam(slow.model.parameters(), lr=cfg.lr)
     for seed in (1, 2):  # two updates: the second starts from moved weights and Adam state
