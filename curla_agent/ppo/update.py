@@ -85,8 +85,8 @@ def ppo_loss_grads(head: np.ndarray, value: np.ndarray, log_std: np.ndarray,
         low = np.asarray(config.action_low, np.float32)
         high = np.asarray(config.action_high, np.float32)
         half_range = (high - low) / 2
-        squashed = np.tanh(head)
-        mean = (high + low) / 2 + half_range * squashed
+        tanh_head = np.tanh(head)
+        mean = (high + low) / 2 + half_range * tanh_head
     z = (actions - mean) * inv_std
     log_prob = (-0.5 * z * z - log_std).sum(-1) - HALF_LOG_2PI * head.shape[1]
     log_ratio = log_prob - old_log_probs
@@ -95,7 +95,7 @@ def ppo_loss_grads(head: np.ndarray, value: np.ndarray, log_std: np.ndarray,
     d_log_prob = (d_ratio * ratio)[:, None]
     d_mean = d_log_prob * z * inv_std
     d_head = d_mean if config.action_distribution == 'squashed' else (
-        d_mean * half_range * (1.0 - squashed * squashed))
+        d_mean * half_range * (1.0 - tanh_head * tanh_head))
     d_log_std = (d_log_prob * (z * z - 1.0)).sum(0) - config.entropy_coef
     error = value - returns
     value_loss = float((error * error).mean())
