@@ -67,8 +67,15 @@ def test_train_runs_the_curriculum_over_the_graph_and_its_bag_matches(params_fil
     counts = {t['topic_metadata']['name']: t['message_count']
               for t in info['rosbag2_bagfile_information']['topics_with_message_count']}
     states = sum(r.steps + 1 for r in records)
-    assert counts['/vehicle/status'] == states and counts['/trainer/reward'] == states
-    assert counts['/vehicle/control'] == states - len(records)  # no control on a done state
+    # A first step 0 that one node missed while its subscription was still matching is
+    # restarted by the trainer (it logs each); that lone step 0 stays in the bag.
+    restarts = (run / 'logs' / 'curla_trainer.log').read_text().count(
+        'no answer to step 0 within 2 s; restarting the episode')
+    assert restarts <= 1
+    assert counts['/vehicle/status'] == states + restarts
+    assert counts['/trainer/reward'] == states + restarts
+    # no control on a done state (nor, perhaps, on a restarted step 0)
+    assert states - len(records) <= counts['/vehicle/control'] <= states - len(records) + restarts
     assert counts['/camera/image_raw'] < states  # training frames are thinned
 
     # Resume: the same run continues with the same counters for one more episode.
