@@ -197,7 +197,8 @@ def _bench(args) -> int:
     from curla_agent.ros.encoder_node import bench_encode
     from curla_agent.vae.encoder import load_encoder
 
-    counts = args.threads or sorted({1, min(2, len(os.sched_getaffinity(0)))})
+    cpus = len(os.sched_getaffinity(0))
+    counts = args.threads or sorted({1, min(2, cpus)})
     if min(counts) < 1:
         raise SystemExit(f'--threads must be >= 1, got {counts}')
     by_threads = {}
@@ -210,7 +211,7 @@ def _bench(args) -> int:
                'by_threads': {str(n): {k: round(v, 3) for k, v in f.items()}
                               for n, f in by_threads.items()},
                'target': encoder.cfg.target.value, 'backend': encoder.backend.value,
-               'target_p50_ms': 2.0, 'cpus': len(os.sched_getaffinity(0))}
+               'target_p50_ms': 2.0, 'cpus': cpus}
     print_result(figures, args.json)
     return 0
 
