@@ -13,7 +13,9 @@ def register(subparsers) -> None:
     bench = sub.add_parser('bench', help='steps/s of the Env vs the bare render (or via ROS)')
     bench.add_argument('--steps', type=int, default=1000, help='steps to time (default 1000)')
     bench.add_argument('--traffic', type=int, default=20, help='traffic cars (default 20)')
-    bench.add_argument('--track', default='highway', help='track name (default highway)')
+    bench.add_argument('--track', default='highway', metavar='NAME|FILE',
+                       help='registered track name or path to a .yaml track file '
+                            '(default highway)')
     bench.add_argument('--ros', action='store_true',
                        help='lockstep through the sim node and a controller in another process')
     bench.add_argument('--json', action='store_true', help='print one JSON object')
@@ -21,7 +23,9 @@ def register(subparsers) -> None:
 
     snap = sub.add_parser('snapshot', help='write the camera, segmentation and chase views')
     snap.add_argument('--out', default='docs/images', help='output folder (default docs/images)')
-    snap.add_argument('--track', default='highway')
+    snap.add_argument('--track', default='highway', metavar='NAME|FILE',
+                      help='registered track name or path to a .yaml track file '
+                           '(default highway)')
     snap.add_argument('--traffic', type=int, default=20)
     snap.add_argument('--seconds', type=float, default=6.0,
                       help='drive this long with the scripted driver first (default 6)')

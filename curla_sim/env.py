@@ -8,6 +8,7 @@ collision. The paper's rewards and episode rules live in `curla_trainer`; pass t
 more than `max_offset` m from its lane centre (the paper's |d| > 3 m).
 """
 
+import os
 from collections.abc import Callable
 
 import gymnasium as gym
@@ -21,13 +22,16 @@ MAX_SPEED_MPS = 100.0
 
 
 class CuRLALapEnv(gym.Env):
-    """Drive laps of a registered track; see the module docstring for the spaces."""
+    """Drive laps of a track; see the module docstring for the spaces.
+
+    `track` is a registered layout name or the path of a YAML track file (docs/tracks.md).
+    """
 
     metadata = {'render_modes': ['rgb_array'], 'render_fps': 20}
 
     def __init__(
         self,
-        track: str = 'highway',
+        track: str | os.PathLike = 'highway',
         traffic: int = 0,
         seed: int | None = None,
         camera_size: tuple[int, int] = (160, 80),
@@ -41,7 +45,7 @@ class CuRLALapEnv(gym.Env):
     ):
         width, height = camera_size
         self.sim_config = sim_config or SimConfig(
-            track=track, camera=CameraConfig(width=width, height=height),
+            track=os.fspath(track), camera=CameraConfig(width=width, height=height),
             segmentation=segmentation, use_brake=use_brake,
         )
         self.world = World(self.sim_config)

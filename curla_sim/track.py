@@ -3,18 +3,43 @@
 A track is a chain of straights and circular arcs around a reference line, the middle of
 a one-way carriageway. Lanes run in the driving direction; lane 0 is the rightmost. All
 quantities are metres and radians; lateral offsets are positive to the left of travel.
+Tracks are either registered layouts (`track_names()`) or YAML track files
+(`load_track_file`, format in docs/tracks.md); `get_track` takes a name or a path.
 """
 
 import math
+import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+import yaml
 
 from curla_sim.errors import ConfigError
+from curla_sim.vehicle import VehicleConfig
 
 LANE_WIDTH = 3.5
 """Lane width, m (a motorway lane)."""
+
+_CAR = VehicleConfig()
+_FULL_LOCK_RADIUS_M = _CAR.wheelbase / math.tan(_CAR.max_steer_angle)
+MIN_RADIUS_M = float(math.ceil(_FULL_LOCK_RADIUS_M + 2 * LANE_WIDTH / 2.0))
+"""Smallest arc radius of a track file, m (8 m).
+
+The car's tightest circle is the kinematic one at full lock, wheelbase / tan(0.6 rad)
+= 2.8 / 0.684 = 4.1 m; the inner road edge runs the road's half width (2 lanes * 3.5 m
+/ 2 = 3.5 m) inside the reference line, so a reference radius of 4.1 + 3.5 = 7.6 m,
+rounded up to 8 m, keeps even the inner lane edge drivable. It is a floor at walking
+pace: at v m/s the speed-dependent lock reaches curves down to about v^2 / 8 m (35 m at
+60 km/h).
+"""
+
+CLEARANCE_MARGIN_M = 4.0
+"""Shoulders and grass a track file must leave between passes of its road, m."""
+
+TRACKS_DIR = Path(__file__).with_name('tracks')
+"""Folder of the shipped example track files (e.g. righty.yaml)."""
 
 
 class Straight(NamedTuple):
@@ -134,7 +159,9 @@ def close_loop(pieces, free: tuple[int, int]) -> list:
         raise ConfigError('the two free straights are parallel; pick non-parallel ones')
     lengths = np.linalg.solve(a, -np.array(end[:2]))
     if np.any(lengths <= 0.0):
-        raise ConfigError(f'closing needs straights of {lengths.round(1)} m; they must be > 0')
+        needed = ' and '.join(f'{x:.1f} m' for x in lengths)
+        raise ConfigError(f'closing needs free straights {free[0]} and {free[1]} of {needed}; '
+                          'both must be > 0')
     for i, length in zip(free, lengths, strict=True):
         pieces[i] = Straight(float(length))
     return pieces
@@ -258,14 +285,25 @@ class Track:
     def min_clearance(self, skip: float = 60.0) -> float:
         """Smallest distance between reference points more than `skip` m apart along the lap.
 
-        A layout is drivable only when this exceeds the road width by a margin.
+        A layout is drivable only when this exceeds the road width by a margin. A lap too
+        short to hold two such points gives inf.
         """
-        pts = self._xy[:: max(1, int(2.0 / self.ds))]
-        s = self._s[:: max(1, int(2.0 / self.ds))]
-        d = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2)
-        along = np.abs(s[:, None] - s[None, :])
-        along = np.minimum(along, self.length - along)
-        return float(d[along > skip].min())
+        return self.closest_approach(skip)[0]
+
+    def closest_approach(self, skip: float = 60.0) -> tuple[float, float, float]:
+        """(distance, s_a, s_b) of the closest reference points > `skip` m apart along."""
+        stride = max(1, int(2.0 / self.ds))
+        pts, s = self._xy[::stride], self._s[::stride]
+        best = (math.inf, 0.0, 0.0)
+        # Rows in blocks: the full distance matrix of a long file track would not fit.
+        for lo in range(0, len(pts), 512):
+            d = np.linalg.norm(pts[lo:lo + 512, None, :] - pts[None, :, :], axis=2)
+            along = np.abs(s[lo:lo + 512, None] - s[None, :])
+            d[np.minimum(along, self.length - along) <= skip] = np.inf
+            i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+            if d[i, j] < best[0]:
+                best = (float(d[i, j]), float(s[lo + i]), float(s[j]))
+        return best
 
 
 def _highway():
@@ -295,6 +333,9 @@ _LAYOUTS = {
 }
 
 _CACHE: dict[str, Track] = {}
+_FILE_CACHE: dict[str, tuple[int, Track]] = {}
+_FILE_KEYS = ('name', 'pieces', 'free')
+_PIECE_FORMS = '`- straight: LENGTH_M` or `- arc: {radius: R_M, angle: DEG}`'
 
 
 def track_names() -> tuple[str, ...]:
@@ -302,10 +343,224 @@ def track_names() -> tuple[str, ...]:
     return tuple(_LAYOUTS)
 
 
-def get_track(name: str = 'highway') -> Track:
-    """The registered layout `name` (cached: tracks are immutable)."""
+def is_track_file(name_or_path) -> bool:
+    """True when `name_or_path` means a file: a path object, a separator or .yaml/.yml."""
+    if isinstance(name_or_path, os.PathLike):
+        return True
+    text = str(name_or_path)
+    seps = [sep for sep in (os.sep, os.altsep, '/') if sep]
+    return any(sep in text for sep in seps) or text.lower().endswith(('.yaml', '.yml'))
+
+
+def get_track(name_or_path: str | os.PathLike = 'highway') -> Track:
+    """The registered layout `name_or_path`, or the track file at that path (see is_track_file).
+
+    Both are cached: registered tracks by name, files by resolved path and modification
+    time, so an edited file is read again.
+    """
+    if is_track_file(name_or_path):
+        path = Path(name_or_path)
+        try:
+            key, mtime = str(path.resolve()), path.stat().st_mtime_ns
+        except OSError:
+            return load_track_file(name_or_path)  # it raises the missing-file error
+        cached = _FILE_CACHE.get(key)
+        if cached is None or cached[0] != mtime:
+            _FILE_CACHE[key] = (mtime, load_track_file(name_or_path))
+        return _FILE_CACHE[key][1]
+    name = name_or_path
     if name not in _LAYOUTS:
-        raise ConfigError(f'unknown track {name!r}; valid: {", ".join(_LAYOUTS)}')
+        raise ConfigError(f'unknown track {name!r}; valid: {", ".join(_LAYOUTS)}, or a path to '
+                          'a .yaml track file (docs/tracks.md)')
     if name not in _CACHE:
         _CACHE[name] = Track(name, tuple(_LAYOUTS[name][0]()))
     return _CACHE[name]
+
+
+# --- track files ----------------------------------------------------------------------
+def _flow(value) -> str:
+    """A YAML value as one line of flow style, as the user would have written it."""
+    text = yaml.safe_dump(value, default_flow_style=True, sort_keys=False, width=10**6)
+    text = text.removesuffix('...\n').strip()
+    return text if len(text) <= 80 else text[:77] + '...'
+
+
+def _number(value, what: str, where: str) -> float:
+    """`value` as a finite float, or a ConfigError that says what was found."""
+    # bool is an int to Python, but `straight: yes` is a typo, not a length.
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        hint = ''
+        if isinstance(value, str):
+            try:
+                float(value)
+                hint = ' (YAML reads exponents like 1e3 as text: write 1000 or 1.0e+3)'
+            except ValueError:
+                pass
+        raise ConfigError(f'{where}: {what} must be a number, got {_flow(value)}{hint}')
+    if not math.isfinite(value):
+        raise ConfigError(f'{where}: {what} must be finite, got {value}')
+    return float(value)
+
+
+def _parse_piece(item, where: str):
+    """One entry of `pieces` as a Straight or Arc (lengths not yet checked against free)."""
+    if not isinstance(item, dict) or len(item) != 1 or next(iter(item)) not in (
+            'straight', 'arc'):
+        raise ConfigError(f'{where}: a piece is exactly one of {_PIECE_FORMS}')
+    (kind, value), = item.items()
+    if kind == 'straight':
+        return Straight(_number(value, 'the straight length', where))
+    if not isinstance(value, dict) or set(value) != {'radius', 'angle'}:
+        raise ConfigError(f'{where}: an arc needs exactly radius and angle, as in '
+                          '`- arc: {radius: 80, angle: -90}` (angle in degrees, + = left)')
+    radius = _number(value['radius'], 'the radius', where)
+    angle = _number(value['angle'], 'the angle', where)
+    if radius < MIN_RADIUS_M:
+        raise ConfigError(
+            f'{where}: radius {radius:g} m is too tight for the car; the minimum is '
+            f'{MIN_RADIUS_M:g} m (its full-lock circle plus the road half width)')
+    if angle == 0.0:
+        raise ConfigError(f'{where}: an arc of 0 degrees turns nothing; use a straight or '
+                          'a non-zero angle (+ = left, - = right)')
+    return Arc(radius, angle)
+
+
+def _parse_free(free, pieces, items, src: str) -> tuple[int, int]:
+    """The `free` entry as two distinct indices of straight pieces."""
+    straights = [i for i, p in enumerate(pieces) if isinstance(p, Straight)]
+    valid = f'valid: two distinct indices of straight pieces, counted from 0 ({straights})'
+    if (not isinstance(free, list) or len(free) != 2
+            or any(isinstance(i, bool) or not isinstance(i, int) for i in free)):
+        raise ConfigError(f'{src}: free must be a list of two piece indices, got '
+                          f'{_flow(free)}; {valid}')
+    if free[0] == free[1]:
+        raise ConfigError(f'{src}: free names piece {free[0]} twice; {valid}')
+    for i in free:
+        if not 0 <= i < len(pieces):
+            raise ConfigError(f'{src}: free index {i} is not a piece (there are '
+                              f'{len(pieces)}, 0..{len(pieces) - 1}); {valid}')
+        if not isinstance(pieces[i], Straight):
+            raise ConfigError(f'{src}: free piece {i} {_flow(items[i])} is not a straight; '
+                              f'{valid}')
+    return free[0], free[1]
+
+
+def _piece_index(pieces, s: float) -> int:
+    """Index of the piece that arc length `s` lies on."""
+    ends = np.cumsum([p.length for p in pieces])
+    return min(int(np.searchsorted(ends, s, side='right')), len(pieces) - 1)
+
+
+def _suggest_free(pieces, skip=()) -> str:
+    """A `free` pair of straights (other than `skip`) that closes these pieces, or ''."""
+    straights = [i for i, p in enumerate(pieces) if isinstance(p, Straight)]
+    for a, i in enumerate(straights):
+        for j in straights[a + 1:]:
+            # A pair that leaves a 0 m straight unsolved would only trade one error for another.
+            if {i, j} == set(skip) or any(
+                    pieces[k].length <= 0.0 for k in straights if k not in (i, j)):
+                continue
+            try:
+                solved = close_loop(pieces, (i, j))
+            except ConfigError:
+                continue
+            return (f' (e.g. free: [{i}, {j}] closes it with {solved[i].length:.1f} m and '
+                    f'{solved[j].length:.1f} m)')
+    return ''
+
+
+def load_track_file(path: str | os.PathLike) -> Track:
+    """Read, check and build the track of a YAML track file (format: docs/tracks.md).
+
+    Every problem raises ConfigError naming the file, the piece at fault (index from 0
+    and its text) and what would be valid. Not cached; get_track caches.
+    """
+    src = str(path)
+    path = Path(path)
+    example = 'pieces: [{straight: 200}, {arc: {radius: 80, angle: -90}}, ...]'
+    try:
+        text = path.read_text(encoding='utf-8')
+    except FileNotFoundError:
+        raise ConfigError(f'{src}: no such track file (looked in {Path.cwd()}); give an '
+                          f'existing .yaml file or a registered track: '
+                          f'{", ".join(_LAYOUTS)}') from None
+    except IsADirectoryError:
+        raise ConfigError(f'{src}: is a folder; give a .yaml track file') from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f'{src}: cannot read the track file: {exc}') from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        at = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
+        problem = getattr(exc, 'problem', None) or str(exc)
+        raise ConfigError(f'{src}: not valid YAML{at}: {problem}') from None
+    if not isinstance(data, dict):
+        found = 'nothing' if data is None else _flow(data)
+        raise ConfigError(f'{src}: a track file is a mapping with keys {", ".join(_FILE_KEYS)} '
+                          f'(e.g. {example}); found {found}')
+    unknown = [str(k) for k in data if k not in _FILE_KEYS]
+    if unknown:
+        raise ConfigError(f'{src}: unknown key(s) {", ".join(unknown)}; valid: '
+                          f'{", ".join(_FILE_KEYS)}')
+    name = data.get('name', path.stem)
+    if not isinstance(name, str) or not name.strip():
+        raise ConfigError(f'{src}: name must be non-empty text, got {_flow(name)}')
+    items = data.get('pieces')
+    if not isinstance(items, list) or not items:
+        found = 'missing' if 'pieces' not in data else _flow(items)
+        raise ConfigError(f'{src}: pieces must be a non-empty list of {_PIECE_FORMS}; '
+                          f'found {found}')
+
+    def where(i: int) -> str:
+        return f'{src}: piece {i} {_flow(items[i])}'
+
+    pieces = [_parse_piece(item, where(i)) for i, item in enumerate(items)]
+    free = _parse_free(data['free'], pieces, items, src) if 'free' in data else ()
+    for i, p in enumerate(pieces):
+        if isinstance(p, Straight) and p.length < 0.0:
+            raise ConfigError(f'{where(i)}: a straight cannot be negative; give a length > 0 '
+                              '(or 0 for a free straight)')
+        if isinstance(p, Straight) and p.length == 0.0 and i not in free:
+            raise ConfigError(f'{where(i)}: a straight of 0 m is only valid as a free one; '
+                              'drop it, give it a length > 0, or name it in free')
+
+    turn = sum(p.angle_deg for p in pieces if isinstance(p, Arc))
+    # As tight as Track's own heading check, so a file that passes here builds.
+    if abs(abs(turn) - 360.0) > 1e-9:
+        nearest = math.copysign(360.0, turn) if turn else 360.0
+        raise ConfigError(
+            f'{src}: the arcs turn {turn:g} degrees in total ({turn - nearest:+g} from '
+            f'{nearest:+g}); a loop turns exactly +360 (anticlockwise) or -360 (clockwise)')
+    if free:
+        try:
+            pieces = close_loop(pieces, free)
+        except ConfigError as exc:
+            named = ' and '.join(f'{i} {_flow(items[i])}' for i in free)
+            raise ConfigError(f'{src}: free pieces {named} cannot close the loop: {exc}; '
+                              'change the other pieces or free two other straights'
+                              f'{_suggest_free(pieces, skip=free)}') from None
+    else:
+        *_, end, _ = _sample_reference(pieces, 0.5)
+        gap = math.hypot(end[0], end[1])
+        if gap > 1e-6:
+            err = math.degrees(wrap_angle(end[2]))
+            raise ConfigError(
+                f'{src}: the loop does not close: it ends {gap:.2f} m from its start '
+                f'(heading error {err:.2f} degrees); fix the lengths, or give `free: [i, j]`, '
+                'two non-parallel straights whose lengths are then solved'
+                f'{_suggest_free(pieces)}')
+    try:
+        track = Track(name, tuple(pieces))
+    except ConfigError as exc:
+        raise ConfigError(f'{src}: {exc}') from None
+    need = 2 * track.half_width + CLEARANCE_MARGIN_M
+    gap, s_a, s_b = track.closest_approach()
+    if gap < need:
+        a, b = sorted((_piece_index(pieces, s_a), _piece_index(pieces, s_b)))
+        raise ConfigError(
+            f'{src}: the loop crosses or runs too close to itself: {gap:.1f} m between '
+            f'pieces {a} {_flow(items[a])} and {b} {_flow(items[b])}; parts of the lap more '
+            f'than 60 m apart must stay >= {need:g} m apart (road {2 * track.half_width:g} m '
+            f'+ {CLEARANCE_MARGIN_M:g} m shoulders and grass)')
+    return track
