@@ -5,13 +5,20 @@ in N s) and a `RewardConfig`; none of them ever returns NaN for finite (or infin
 NaN input raises `RewardInputError`: a NaN status is a bug upstream and should not be
 silently learned from.
 
+Eq 8 above v_target (`high_form`): the paper's line (printed and figure alike) falls from
+1 at v_target to 0 at v_max (default); the authors' released code falls from 1 to 0.5 at
+v_max and goes on as 0.5 - 0.2 per km/h above it (`HighForm.CODE`). Eq 7 has one form.
+
 Behaviour outside the paper's ranges (the paper only defines 0 <= v <= v_max, d <= d_max):
 
 - negative speed (reversing) counts as 0 km/h: no speed reward for driving backwards;
-- v > v_max: 0 (the paper's line clamped at its end point) by default; with
-  `above_max=AboveMax.REFERENCE` the falling line of eq 7/8 goes on below zero, as in the
-  reference code (Vergara's `reward_functions.py`: "interpolate from [1, 0, -inf] over
-  [target_speed, max_speed, inf]");
+- v > v_max (`above_max`): each speed reward's falling line is floored at 0 by default
+  (`AboveMax.CLAMP`, ours: the paper's range r' in [-1, 1]); with `AboveMax.EXTEND` it goes
+  on below zero without bound. For eq 7 that is the reference code's continuation
+  (Vergara's `reward_functions.py`: "interpolate from [1, 0, -inf] over [target_speed,
+  max_speed, inf]"); for eq 8 with `HighForm.CODE` it is the authors' code's; for eq 8
+  with `HighForm.PAPER` it is ours, the paper's line (v_max - v)/(v_max - v_target)
+  extended, which neither the paper nor the authors' code has;
 - |d| > d_max: r_d = 0 (the reference clamps it the same way; the episode ends there anyway);
   d is signed in the sim, so |d| is used;
 - |alpha| >= alpha_max: r_alpha = 0 (eq 3 itself);
@@ -40,13 +47,28 @@ class SpeedForm(Enum):
     """Eq 8 as printed: 0.5*v/v_min below v_min, then 1-(v_target-v)/(v_target-v_min)."""
 
 
+class HighForm(Enum):
+    """Which eq 8 (the revised speed reward) above v_target."""
+
+    PAPER = 'paper'
+    """The paper (printed and figure): (v_max - v)/(v_max - v_target), 1 -> 0 at v_max."""
+    CODE = 'code'
+    """The authors' code: 1 -> 0.5 at v_max, then 0.5 - 0.2 per km/h above v_max."""
+
+
 class AboveMax(Enum):
     """What the speed rewards do above v_max, where the paper defines nothing."""
 
     CLAMP = 'clamp'
-    """0 above v_max (the paper's line ends at (v_max, 0))."""
-    REFERENCE = 'reference'
-    """The falling line continues below 0 (the reference code, no lower bound)."""
+    """Floored at 0 (ours; the paper's line ends at (v_max, 0), so 0 above it)."""
+    EXTEND = 'extend'
+    """The falling line goes on below 0 without bound (eq 7: the reference code's; eq 8:
+    the authors' code's with `HighForm.CODE`, ours with `HighForm.PAPER`)."""
+
+    @classmethod
+    def _missing_(cls, value):
+        # 'reference' was EXTEND's old name (true for eq 7 only); old configs still load.
+        return cls.EXTEND if value == 'reference' else None
 
 
 class TerminalPenalty(Enum):
@@ -80,6 +102,7 @@ class RewardKind(Enum):
 
 _ENUM_FIELDS = {
     'speed_form': SpeedForm,
+    'high_form': HighForm,
     'above_max': AboveMax,
     'terminal': TerminalPenalty,
     'collision_mode': CollisionMode,
@@ -101,9 +124,11 @@ class RewardConfig:
     v_max_kmh: float = 105.0
     """Maximum speed v_max, km/h (eqs 7-8)."""
     speed_form: SpeedForm = SpeedForm.FIGURE
-    """Eq 8 reading: the paper's figure (continuous, default) or as printed."""
+    """Eq 8 from v_min to v_target: the paper's figure (continuous, default) or as printed."""
+    high_form: HighForm = HighForm.PAPER
+    """Eq 8 above v_target: the paper's 1 -> 0 at v_max (default) or the authors' code's."""
     above_max: AboveMax = AboveMax.CLAMP
-    """Speed rewards above v_max: 0 (default) or the reference code's unbounded line."""
+    """Speed rewards above v_max: floored at 0 (default) or extended below 0, unbounded."""
     terminal: TerminalPenalty = TerminalPenalty.FAILURE
     """Terminal steps that get `terminal_reward` (not in the paper; reference: -10 on all)."""
     terminal_reward: float = -10.0
@@ -153,12 +178,32 @@ def _checked(value: float, name: str) -> float:
     return value
 
 
-def _falling_line(v: float, config: RewardConfig) -> float:
-    """1 at v_target down to 0 at v_max; beyond v_max per `config.above_max`."""
-    value = (config.v_max_kmh - v) / (config.v_max_kmh - config.v_target_kmh)
+CODE_REWARD_AT_MAX = 0.5
+"""Eq 8 at v_max in the authors' code (`HighForm.CODE`); the paper has 0."""
+CODE_SLOPE_ABOVE_MAX = 0.2
+"""Drop of eq 8 per km/h above v_max in the authors' code (`HighForm.CODE`)."""
+
+
+def _above_max(value: float, config: RewardConfig) -> float:
+    """A falling line's value, floored at 0 unless `above_max` extends it (bites above v_max)."""
     if config.above_max is AboveMax.CLAMP:
         return max(value, 0.0)
     return value
+
+
+def _falling_line(v: float, config: RewardConfig) -> float:
+    """Eqs 7 and 8 (paper): 1 at v_target down to 0 at v_max, then per `above_max`."""
+    value = (config.v_max_kmh - v) / (config.v_max_kmh - config.v_target_kmh)
+    return _above_max(value, config)
+
+
+def _code_falling_line(v: float, config: RewardConfig) -> float:
+    """Eq 8 (authors' code): 1 at v_target to 0.5 at v_max, then -0.2 per km/h."""
+    if v <= config.v_max_kmh:
+        fraction = (v - config.v_target_kmh) / (config.v_max_kmh - config.v_target_kmh)
+        return 1.0 - (1.0 - CODE_REWARD_AT_MAX) * fraction
+    value = CODE_REWARD_AT_MAX - CODE_SLOPE_ABOVE_MAX * (v - config.v_max_kmh)
+    return _above_max(value, config)
 
 
 def angle_reward(alpha_rad: float, config: RewardConfig = DEFAULT_CONFIG) -> float:
@@ -184,10 +229,12 @@ def speed_reward_sca(v_kmh: float, config: RewardConfig = DEFAULT_CONFIG) -> flo
 
 
 def speed_reward_curla(v_kmh: float, config: RewardConfig = DEFAULT_CONFIG) -> float:
-    """Eq 8 (CuRLA / One-Fold): 0.5*v/v_min below v_min, rising to 1 at v_target, then to 0.
+    """Eq 8 (CuRLA / One-Fold): 0.5*v/v_min below v_min, rising to 1 at v_target, then falling.
 
-    Between v_min and v_target: the figure's line 0.5 -> 1 (default) or, as printed,
-    1 - (v_target - v)/(v_target - v_min), which is 0 at v_min (a jump down from 0.5).
+    Between v_min and v_target (`speed_form`): the figure's line 0.5 -> 1 (default) or, as
+    printed, 1 - (v_target - v)/(v_target - v_min), which is 0 at v_min (a jump down from
+    0.5). Above v_target (`high_form`): the paper's line to 0 at v_max (default) or the
+    authors' code's to 0.5 at v_max and on at -0.2 per km/h; above v_max per `above_max`.
     """
     v = max(_checked(v_kmh, 'v_kmh'), 0.0)
     if v < config.v_min_kmh:
@@ -197,6 +244,8 @@ def speed_reward_curla(v_kmh: float, config: RewardConfig = DEFAULT_CONFIG) -> f
         if config.speed_form is SpeedForm.FIGURE:
             return 0.5 + 0.5 * rising
         return rising  # printed form: 1 - (v_target - v)/(v_target - v_min)
+    if config.high_form is HighForm.CODE:
+        return _code_falling_line(v, config)
     return _falling_line(v, config)
 
 

@@ -9,6 +9,7 @@ from curla_trainer.errors import ConfigError
 from curla_trainer.rewards import (
     AboveMax,
     CollisionMode,
+    HighForm,
     RewardConfig,
     RewardInputError,
     RewardKind,
@@ -27,7 +28,9 @@ from curla_trainer.rewards import (
 pytestmark = pytest.mark.unit
 
 PRINTED = RewardConfig(speed_form=SpeedForm.PRINTED)
-REFERENCE = RewardConfig(above_max=AboveMax.REFERENCE)
+EXTEND = RewardConfig(above_max=AboveMax.EXTEND)
+CODE = RewardConfig(high_form=HighForm.CODE)
+CODE_EXTEND = RewardConfig(high_form=HighForm.CODE, above_max=AboveMax.EXTEND)
 
 # (v km/h, eq 7, eq 8 figure, eq 8 printed); 120 km/h is past v_max: clamped to 0.
 SPEED_TABLE = [
@@ -57,12 +60,52 @@ def test_printed_eq8_jumps_at_v_min_figure_does_not():
     assert speed_reward_curla(above) == pytest.approx(0.5)
 
 
-def test_reference_variant_keeps_falling_past_v_max():
-    # (105 - 120) / (105 - 60) = -1/3 for both eq 7 and eq 8 above the target.
-    assert speed_reward_sca(120.0, REFERENCE) == pytest.approx(-1.0 / 3.0)
-    assert speed_reward_curla(120.0, REFERENCE) == pytest.approx(-1.0 / 3.0)
-    assert speed_reward_curla(82.5, REFERENCE) == pytest.approx(0.5)
-    assert speed_reward_sca(150.0, REFERENCE) == pytest.approx(-1.0)
+def test_extend_keeps_the_paper_line_falling_past_v_max():
+    # (105 - 120) / (105 - 60) = -1/3 for both eq 7 and eq 8 (paper form) above the target.
+    assert speed_reward_sca(120.0, EXTEND) == pytest.approx(-1.0 / 3.0)
+    assert speed_reward_curla(120.0, EXTEND) == pytest.approx(-1.0 / 3.0)
+    assert speed_reward_curla(82.5, EXTEND) == pytest.approx(0.5)
+    assert speed_reward_sca(150.0, EXTEND) == pytest.approx(-1.0)
+
+
+# (v km/h, eq 8 code form with above_max extend = the authors' code, with clamp)
+CODE_TABLE = [
+    (37.5, 0.75, 0.75),  # below v_target the code form changes nothing (figure: 0.75)
+    (60.0, 1.0, 1.0),
+    (82.5, 0.75, 0.75),  # 1 - 0.5 * 22.5 / 45
+    (105.0, 0.5, 0.5),
+    (106.0, 0.3, 0.3),  # 0.5 - 0.2 * 1
+    (110.0, -0.5, 0.0),  # 0.5 - 0.2 * 5 = -0.5; clamp floors it at 0
+]
+
+
+@pytest.mark.parametrize(('v', 'code', 'clamped'), CODE_TABLE)
+def test_code_high_form_of_eq8(v, code, clamped):
+    assert speed_reward_curla(v, CODE_EXTEND) == pytest.approx(code, abs=1e-12)
+    assert speed_reward_curla(v, CODE) == pytest.approx(clamped, abs=1e-12)
+
+
+def test_default_high_form_is_the_papers():
+    assert RewardConfig().high_form is HighForm.PAPER
+    assert speed_reward_curla(82.5) == pytest.approx(0.5, abs=1e-12)
+    assert speed_reward_curla(105.0) == pytest.approx(0.0, abs=1e-12)
+    assert speed_reward_curla(110.0) == 0.0
+
+
+def test_code_high_form_leaves_eq7_and_printed_rise_alone():
+    assert speed_reward_sca(82.5, CODE_EXTEND) == pytest.approx(0.5, abs=1e-12)
+    assert speed_reward_sca(110.0, CODE_EXTEND) == pytest.approx(-5.0 / 45.0, abs=1e-12)
+    printed_code = RewardConfig(speed_form='printed', high_form='code')
+    assert speed_reward_curla(37.5, printed_code) == pytest.approx(0.5, abs=1e-12)
+    assert speed_reward_curla(82.5, printed_code) == pytest.approx(0.75, abs=1e-12)
+    assert speed_reward_curla(math.inf, CODE) == 0.0
+    assert speed_reward_curla(math.inf, CODE_EXTEND) == -math.inf
+
+
+def test_code_high_form_in_the_combined_reward():
+    # r_alpha 0.5 (10 deg) * r_d 0.5 (1.5 m) * r_v' 0.75 (82.5 km/h, code) + r_c 0
+    assert reward_curla(math.radians(10.0), 1.5, 82.5, 0.0, config=CODE) == pytest.approx(
+        0.1875)
 
 
 def test_negative_speed_counts_as_standstill():
@@ -159,3 +202,18 @@ def test_config_validation_and_round_trip():
     with pytest.raises(ConfigError, match='unknown keys'):
         RewardConfig.from_dict({'v_mni_kmh': 1.0})
     assert RewardConfig().alpha_max_rad == pytest.approx(math.pi / 9)
+
+
+def test_high_form_and_above_max_round_trip_and_old_dicts_load():
+    cfg = RewardConfig(high_form='code', above_max='extend')
+    data = cfg.to_dict()
+    assert (data['high_form'], data['above_max']) == ('code', 'extend')
+    assert RewardConfig.from_dict(data) == cfg
+    with pytest.raises(ConfigError, match="'paper', 'code'"):
+        RewardConfig(high_form='vergara')
+    # A dict written before high_form existed, with above_max's old name 'reference'.
+    old = RewardConfig.from_dict({'speed_form': 'figure', 'above_max': 'reference'})
+    assert old.above_max is AboveMax.EXTEND
+    assert old.high_form is HighForm.PAPER
+    assert speed_reward_curla(120.0, old) == pytest.approx(-1.0 / 3.0)
+    assert old.to_dict()['above_max'] == 'extend'

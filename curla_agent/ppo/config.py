@@ -18,7 +18,8 @@ class PPOConfig:
     gae_lambda: float = 0.95
     """GAE parameter lambda (Table 2)."""
     initial_std: float = 0.4
-    """Initial noise sigma_init of the Gaussian policy (Table 2)."""
+    """Initial noise sigma_init of the Gaussian policy: the log-std starts at its log (Table 2:
+    0.4; the authors' code as run starts at log(1.0): agent parameter `initial_std: 1.0`)."""
     epochs: int = 3
     """Epochs K over each rollout (Table 2)."""
     gamma: float = 0.99

@@ -12,7 +12,8 @@ class Target(Enum):
     RGB = 'rgb'
     """The camera frame itself, Bernoulli (BCE) per channel value: the paper (Table 1)."""
     SEGMENTATION = 'segmentation'
-    """The simulator's class-id mask, categorical (cross-entropy) per pixel: the reference code."""
+    """The simulator's class-id mask, K class logits with per-pixel cross-entropy (ours; the
+    reference code reconstructs the mask as one channel of class ids with BCE)."""
 
     @classmethod
     def from_name(cls, name: 'str | Target') -> 'Target':
@@ -49,9 +50,9 @@ class VAEConfig:
     batch_size: int = 100
     """Minibatch size N (Table 1: 100)."""
     target: Target = Target.RGB
-    """Reconstruction target: RGB with BCE (Table 1 'Loss: BCE') or segmentation with CE."""
+    """Reconstruction target: RGB with BCE (Table 1 'Loss: BCE') or segmentation with CE (ours)."""
     num_classes: int = 6
-    """Classes K of the segmentation target (curla_sim.world.SegClass; not in the paper)."""
+    """Classes K of the segmentation target (curla_sim.world.SegClass; ours, not in the paper)."""
     max_epochs: int = 50
     """Cap on training epochs (not in the paper; early stopping usually ends sooner)."""
     patience: int = 5
