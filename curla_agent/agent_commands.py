@@ -17,6 +17,44 @@ def register(subparsers) -> None:
                        help='also time the update with 2 torch threads (only on an idle box:'
                             ' with other jobs running OpenMP contention makes it 10-50x slower)')
     bench.set_defaults(handler=_bench)
+    export = sub.add_parser(
+        'export', help="write a run's policy as a small float16 file (for --agent pretrained)",
+        description=('Keep the acting networks of a checkpoint and what builds them; drop the '
+                     'optimizer and counters. The file records the run, its curriculum agent '
+                     'and the encoder weights it was trained on.'))
+    export.add_argument('run', metavar='RUN_DIR', help='a run directory (runs/NAME)')
+    export.add_argument('--checkpoint', metavar='FILE',
+                        help='checkpoint (default RUN_DIR/checkpoints/agent.pt)')
+    export.add_argument('--out', metavar='FILE',
+                        help='policy file (default: the shipped pretrained_policy.pt)')
+    export.add_argument('--note', default='', help='free text stored in the file (provenance)')
+    export.set_defaults(handler=_export)
+
+
+def _export(args) -> int:
+    import hashlib
+    from pathlib import Path
+
+    import yaml
+
+    from curla_agent.online import PRETRAINED_POLICY, export_policy
+    from curla_agent.vae.weights_io import shipped_path
+
+    run = Path(args.run)
+    params = yaml.safe_load((run / 'params.yaml').read_text())
+    trainer = params.get('curla_trainer', {}).get('ros__parameters', {})
+    encoder = params.get('curla_encoder', {}).get('ros__parameters', {})
+    target = encoder.get('target', 'segmentation')
+    weights = Path(encoder.get('weights') or shipped_path(target))
+    info = {'run': run.name, 'agent': trainer.get('agent', 'curla'),
+            'track': trainer.get('track', 'highway'), 'seed': trainer.get('seed', 0),
+            'encoder_target': target,
+            'encoder_sha256': hashlib.sha256(weights.read_bytes()).hexdigest(),
+            'note': args.note}
+    checkpoint = Path(args.checkpoint) if args.checkpoint else run / 'checkpoints' / 'agent.pt'
+    out = export_policy(checkpoint, Path(args.out) if args.out else PRETRAINED_POLICY, info)
+    print(f'{out}: {out.stat().st_size / 1e6:.2f} MB, from {checkpoint}')
+    return 0
 
 
 def _time_updates(learner, obs_dim: int, repeats: int, rng) -> list[float]:

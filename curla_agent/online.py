@@ -14,18 +14,26 @@ and the stored chain is cut there with the same bootstrap, so GAE never joins un
 steps; the next good step starts a fresh segment.
 """
 
+import dataclasses
 import enum
 import logging
 import math
 import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
-from curla_agent.errors import ConfigError
+from curla_agent.errors import CheckpointError, ConfigError
+from curla_agent.ppo.checkpoint import load_checkpoint, save_checkpoint
 from curla_agent.ppo.config import PPOConfig
 from curla_agent.ppo.learner import PPOLearner
+
+POLICY_FORMAT = 'curla_agent.policy/1'
+"""A shipped policy: the acting networks' weights (float16) and the settings they need."""
+PRETRAINED_POLICY = Path(__file__).resolve().parent / 'weights' / 'pretrained_policy.pt'
+"""The policy `--agent pretrained` names (docs/results/pretrained.md says how it was made)."""
 
 _LOG = logging.getLogger('curla_agent.online')
 
@@ -59,6 +67,27 @@ class OnlineConfig:
     update_at_episode_end: bool = False
     """Also update on every done with a partial rollout, as the reference code does; ours
     updates every full horizon only, across episode boundaries (CleanRL / SB3 style)."""
+
+
+# PPOConfig fields that are agent parameters (fixed once the networks are built).
+PPO_PARAMS = ('lr', 'horizon', 'batch_size', 'epochs', 'gamma', 'gae_lambda', 'clip_eps',
+              'entropy_coef', 'value_coef', 'initial_std', 'z_dim', 'max_grad_norm',
+              'action_distribution', 'eval_expected_action', 'seed')
+
+
+def agent_params_defaults() -> dict:
+    """The learning parameters of the `curla_agent` section of curla.yaml, with defaults."""
+    ppo, online = PPOConfig(), OnlineConfig()
+    return {**{n: getattr(ppo, n) for n in PPO_PARAMS},
+            'speed_scale': online.measurement_scale[2]}
+
+
+def agent_configs(p: dict) -> tuple[PPOConfig, OnlineConfig]:
+    """PPOConfig and OnlineConfig of an agent-parameter mapping (missing keys: defaults)."""
+    p = {**agent_params_defaults(), **p}
+    ppo = PPOConfig(**{n: p[n] for n in PPO_PARAMS})
+    online = OnlineConfig(measurement_scale=(1.0, 1.0, float(p['speed_scale'])))
+    return ppo, online
 
 
 class StepOutcome(NamedTuple):
@@ -102,6 +131,8 @@ class OnlineAgent:
         self._last_step: int | None = None
         self._last_action: np.ndarray | None = None
         self.last = StepOutcome(None, None, None)
+        self.policy_info: dict = {}
+        """Where a loaded policy came from (a policy file's `info`)."""
 
     # -- the step -------------------------------------------------------------------------
 
@@ -207,7 +238,32 @@ class OnlineAgent:
     def save(self, path: str | os.PathLike):
         """Checkpoint the learner plus this agent's counters (atomic write)."""
         return self.learner.save(path, extra={'n_episodes': self.n_episodes,
-                                              'n_dropped': self.n_dropped})
+                                              'n_dropped': self.n_dropped,
+                                              'online': dataclasses.asdict(self.online)})
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike, mode: AgentMode = AgentMode.EVAL,
+                  warn=None, **ppo_overrides) -> 'OnlineAgent':
+        """An agent built from a checkpoint or a shipped policy file, with its weights.
+
+        The file's own PPO and observation settings build the networks (a checkpoint of
+        `save`, or a policy file of `export_policy`); `ppo_overrides` replaces settings
+        that do not shape them, e.g. `eval_expected_action`. The optimizer state of a
+        checkpoint is not needed to act and is not loaded.
+        """
+        state = read_policy(path)
+        ppo = dataclasses.replace(ppo_config_from_dict(state['config']), **ppo_overrides)
+        online = state.get('online') or {}
+        online = OnlineConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                 for k, v in online.items()})
+        agent = cls(ppo, online, mode, warn=warn)
+        try:
+            agent.learner.model.load_state_dict(
+                {k: v.float() for k, v in state['model'].items()})
+        except (RuntimeError, KeyError) as exc:
+            raise CheckpointError(f'{path}: weights do not fit the networks: {exc}') from None
+        agent.policy_info = dict(state.get('info', {}))
+        return agent
 
     def load(self, path: str | os.PathLike) -> None:
         """Restore a checkpoint; the unfinished rollout and transition are discarded."""
@@ -217,3 +273,48 @@ class OnlineAgent:
         self._pending = None
         self._last_step = None
         self._last_action = None
+
+
+def ppo_config_from_dict(data: dict) -> PPOConfig:
+    """PPOConfig from a checkpoint's config dict (lists back to tuples; unknown keys fail)."""
+    fields = {f.name for f in dataclasses.fields(PPOConfig)}
+    unknown = set(data) - fields
+    if unknown:
+        raise CheckpointError(f'unknown PPO settings {sorted(unknown)} in the file')
+    return PPOConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+
+
+def read_policy(path: str | os.PathLike) -> dict:
+    """The acting part of a checkpoint or policy file: config, online, model, info."""
+    state = load_checkpoint(path)
+    fmt = state.get('format') if isinstance(state, dict) else None
+    if fmt == POLICY_FORMAT:
+        return state
+    if fmt == 'curla_agent.ppo/1':
+        extra = state.get('extra', {})
+        return {'format': fmt, 'config': state['config'], 'model': state['model'],
+                'online': extra.get('online', {}),
+                'info': {'source': str(path), 'n_updates': int(state.get('n_updates', 0)),
+                         'n_transitions': int(state.get('n_transitions', 0))}}
+    raise CheckpointError(f'{path}: not a curla agent checkpoint or policy file (format '
+                          f"{fmt!r}; expected {POLICY_FORMAT!r} or 'curla_agent.ppo/1')")
+
+
+def export_policy(checkpoint: str | os.PathLike, out: str | os.PathLike,
+                  info: dict | None = None):
+    """Write the acting part of a checkpoint as a small float16 policy file (atomic).
+
+    Keeps the networks and the settings that build them; drops the optimizer, the random
+    generator and the counters a resumed run would need. `info` is stored as given
+    (provenance: run, steps, evaluation figures).
+    """
+    import torch
+
+    state = read_policy(checkpoint)
+    policy = {
+        'format': POLICY_FORMAT, 'config': state['config'], 'online': state['online'],
+        'model': {k: v.to(torch.float16) if v.is_floating_point() else v
+                  for k, v in state['model'].items()},
+        'info': {**state['info'], **(info or {})},
+    }
+    return save_checkpoint(out, policy)

@@ -61,7 +61,7 @@ class SimConfig:
     """Everything the world needs; defaults are the paper's setup (DESIGN section 3)."""
 
     track: str = 'highway'
-    """Registered layout name (curla_sim.track.track_names())."""
+    """Registered layout name (curla_sim.track.track_names()) or path to a YAML track file."""
     control_period: float = 0.05
     """Seconds of sim time per control step (20 Hz)."""
     substeps: int = 5
@@ -88,6 +88,21 @@ class SimConfig:
             raise ConfigError(f'max_traffic must be in 0..60, got {self.max_traffic}')
         if self.camera.width < 8 or self.camera.height < 8:
             raise ConfigError('camera must be at least 8x8 px')
+
+    @classmethod
+    def from_params(cls, p: dict) -> 'SimConfig':
+        """From the sim node's start-up parameters (curla.yaml's `curla_sim` section)."""
+        defaults, camera = cls(), CameraConfig()
+        return cls(
+            track=p.get('track', defaults.track),
+            control_period=float(p.get('control_period', defaults.control_period)),
+            substeps=int(p.get('substeps', defaults.substeps)),
+            camera=CameraConfig(width=int(p.get('camera_width', camera.width)),
+                                height=int(p.get('camera_height', camera.height))),
+            segmentation=bool(p.get('segmentation', defaults.segmentation)),
+            max_traffic=int(p.get('max_traffic', defaults.max_traffic)),
+            use_brake=bool(p.get('use_brake', defaults.use_brake)),
+        )
 
     @property
     def physics_dt(self) -> float:
@@ -467,7 +482,8 @@ class World:
 
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent)."""
-        if self._client is not None and self._client >= 0:
+        # A bad track raises in __init__ before the client exists; __del__ still runs.
+        if getattr(self, '_client', None) is not None and self._client >= 0:
             try:
                 pb.disconnect(physicsClientId=self._client)
             except pb.error:

@@ -11,6 +11,8 @@ import argparse
 def register(subparsers) -> None:
     """Add curla_trainer's subcommands to the top-level `curla` parser."""
     _register_train(subparsers)
+    _register_eval(subparsers)
+    _register_drive(subparsers)
     _register_graph(subparsers)
     _register_plot(subparsers)
     _register_bag(subparsers)
@@ -39,6 +41,21 @@ def _register_train(subparsers) -> None:
     parser.add_argument('--eval-every', type=int, help='evaluate every K training episodes')
     parser.add_argument('--traffic', type=int, help='cars in the traffic stage (default 20)')
     parser.add_argument('--max-episode-steps', type=int, help='step cap per episode (0 = none)')
+    parser.add_argument('--track', metavar='NAME|FILE',
+                        help='training track: highway, oval, chicane or a track YAML file')
+    parser.add_argument('--total-steps', type=int, metavar='N',
+                        help='budget of N environment steps instead of --episodes')
+    switch = parser.add_mutually_exclusive_group()
+    switch.add_argument('--switch-step', type=int, metavar='M',
+                        help='with --total-steps: curriculum switch at step M')
+    switch.add_argument('--switch-fraction', type=float, metavar='F',
+                        help='with --total-steps: switch at F of the budget (paper: 1500/3500)')
+    parser.add_argument('--eval-every-steps', type=int, metavar='S',
+                        help='evaluate every S training steps (default: every --eval-every '
+                             'episodes)')
+    parser.add_argument('--in-process', action='store_true',
+                        help='run the same cores in this process, without ROS or a bag '
+                             '(faster; the same episodes as the graph)')
     parser.add_argument('--resume', metavar='RUN_DIR', help='continue runs/NAME where it stopped')
     parser.add_argument('--params', metavar='YAML', help='params file (default: the shipped one)')
     parser.add_argument('--no-bag', action='store_true', help='do not record a bag')
@@ -61,7 +78,14 @@ def _train(args) -> int:
         'agent': args.agent, 'seed': args.seed, 'train_episodes': args.episodes,
         'switch_episode': args.switch_episode, 'eval_every': args.eval_every,
         'traffic': args.traffic, 'max_episode_steps': args.max_episode_steps,
+        'track': args.track, 'total_steps': args.total_steps, 'switch_step': args.switch_step,
+        'switch_fraction': args.switch_fraction, 'eval_every_steps': args.eval_every_steps,
     }
+    if args.resume and any(v is not None for k, v in overrides.items()
+                           if k not in ('train_episodes', 'total_steps', 'eval_every',
+                                        'eval_every_steps')):
+        raise ConfigError('--resume continues a run with its own parameters; only the budget '
+                          '(--episodes, --total-steps) and the evaluation cadence may change')
     if args.resume:
         run_dir = Path(args.resume)
         if not (run_dir / 'trainer_state.json').exists():
@@ -84,7 +108,7 @@ def _train(args) -> int:
         base = launch.load_yaml(args.params or launch.DEFAULT_PARAMS)
         bag_dir = Path(args.bags_dir) / name
         preset = args.preset
-    if args.no_bag:
+    if args.no_bag or args.in_process:
         bag_dir = None
     params = launch.resolve(base, preset, overrides, run_dir, bag_dir, bool(args.resume))
     trainer = params['curla_trainer']['ros__parameters']
@@ -94,10 +118,17 @@ def _train(args) -> int:
         'resumed': bool(args.resume), 'bag_dir': str(bag_dir) if bag_dir else None,
         'trainer': trainer,
     }, indent=2))
-    print(f'curla train: {trainer["agent"]} for {trainer["train_episodes"]} episodes '
-          f'(switch at {trainer["switch_episode"]}, eval every {trainer["eval_every"]}) '
-          f'-> {run_dir}' + (f', bag {bag_dir}' if bag_dir else ''), flush=True)
-    code = launch.run_graph(params, run_dir, pin=not args.no_pin)
+    print(f'curla train: {trainer["agent"]} for {launch.budget_text(trainer)} '
+          f'-> {run_dir}' + (f', bag {bag_dir}' if bag_dir else '')
+          + (' (in-process)' if args.in_process else ''), flush=True)
+    if args.in_process:
+        from curla_trainer.inprocess import train
+
+        launch.write_params(params, run_dir)
+        code = train(params, run_dir, resume=bool(args.resume),
+                     echo=lambda line: print(line, flush=True))
+    else:
+        code = launch.run_graph(params, run_dir, pin=not args.no_pin)
     if (run_dir / 'metrics.csv').exists():
         from curla_trainer.plots import load_run, plot_runs
 
@@ -108,6 +139,155 @@ def _train(args) -> int:
             print(f'curla train: could not draw figures: {exc}')
     print(f'curla train: results in {run_dir}' + (f' and {bag_dir}' if bag_dir else ''))
     return code
+
+
+# -- curla eval / curla drive ---------------------------------------------------------
+
+
+def _agent_arguments(parser, laps: float, episodes: int) -> None:
+    parser.add_argument('--agent', required=True, metavar='pretrained|RUN_DIR',
+                        help="'pretrained' (the shipped policy) or a run directory")
+    parser.add_argument('--checkpoint', metavar='FILE',
+                        help='checkpoint or policy file (default: RUN_DIR/checkpoints/agent.pt)')
+    parser.add_argument('--episodes', type=int, default=episodes,
+                        help=f'episodes (default {episodes})')
+    parser.add_argument('--track', metavar='NAME|FILE',
+                        help="track name or YAML file (default: the agent's training track)")
+    parser.add_argument('--traffic', type=int, default=0, help='traffic cars (default 0)')
+    parser.add_argument('--laps', type=float, default=laps,
+                        help=f'laps that end an episode (default {laps:g})')
+    parser.add_argument('--action', choices=('expected', 'mean'), default='expected',
+                        help="expected: E[clip(a)] (default); mean: the paper's clip(mean)")
+    parser.add_argument('--seed', type=int, default=0,
+                        help='seed of episode 0 (traffic placement), +1 per episode')
+    parser.add_argument('--max-episode-steps', type=int, default=0,
+                        help='step cap per episode (0 = none)')
+    parser.add_argument('--json', action='store_true', help='print one JSON object at the end')
+
+
+def _register_eval(subparsers) -> None:
+    parser = subparsers.add_parser(
+        'eval', help='evaluate an agent in-process: deterministic, from the lap start',
+        description=(
+            'Run N deterministic episodes from the lap start with the episode rules of the '
+            'trainer (3 laps, |d| > 3 m, 5 s stopped), in this process on the same cores as '
+            'the graph (`curla drive` runs the same episodes through it). Prints a line per '
+            'episode and a summary.'),
+    )
+    _agent_arguments(parser, laps=3.0, episodes=5)
+    parser.add_argument('--out', metavar='FILE', help='also write the JSON summary here')
+    parser.set_defaults(handler=_eval)
+
+
+def _eval(args) -> int:
+    import json
+    import sys
+    from pathlib import Path
+
+    from curla_trainer import evaluate
+
+    try:
+        source = evaluate.resolve_agent(args.agent, args.checkpoint)
+    except Exception as exc:  # noqa: BLE001 - a bad --agent is a usage error: exit 2
+        return _usage_error('eval', exc)
+    echo = (lambda line: print(line, file=sys.stderr, flush=True)) if args.json else print
+    records = evaluate.evaluate(source, args.episodes, args.track, args.traffic, args.action,
+                                args.seed, args.laps, args.max_episode_steps, echo=echo)
+    summary = evaluate.summarize(records, **_context(args, source))
+    if args.out:
+        evaluate.write_summary(summary, Path(args.out))
+    print(json.dumps(summary) if args.json else 'curla eval: ' + evaluate.summary_text(summary))
+    return 0
+
+
+def _context(args, source) -> dict:
+    from curla_trainer.launch import node_params
+
+    track = args.track or node_params(source.params, 'curla_trainer').get('track', 'highway')
+    return {'agent': source.label, 'policy_file': str(source.policy_file),
+            'curriculum_agent': source.agent, 'track': track,
+            'traffic': args.traffic, 'action': args.action, 'seed': args.seed,
+            'laps_to_finish': args.laps}
+
+
+def _usage_error(command: str, exc: Exception) -> int:
+    import sys
+
+    if type(exc).__module__.split('.')[0] not in ('curla_trainer', 'curla_agent', 'curla_sim'):
+        raise exc
+    print(f'curla {command}: error: {exc}', file=sys.stderr)
+    return 2
+
+
+def _register_drive(subparsers) -> None:
+    parser = subparsers.add_parser(
+        'drive', help='drive an agent through the four-node graph, recording a bag',
+        description=(
+            'The same deterministic evaluation as `curla eval`, through the sim, encoder, '
+            'agent and trainer nodes in lockstep, recording a rosbag2 MCAP bag.'),
+    )
+    _agent_arguments(parser, laps=1.0, episodes=1)
+    parser.add_argument('--bag', metavar='DIR', help='bag directory (default bags/drive-TIME)')
+    parser.add_argument('--no-bag', action='store_true', help='do not record a bag')
+    parser.add_argument('--gif', metavar='FILE', help='write a chase-view clip of episode 0')
+    parser.add_argument('--gif-seconds', type=float, default=12.0,
+                        help='sim seconds of the clip (default 12)')
+    parser.add_argument('--out', metavar='DIR', help='run directory (default runs/drive-TIME)')
+    parser.add_argument('--no-pin', action='store_true', help='do not pin nodes to CPUs')
+    parser.set_defaults(handler=_drive)
+
+
+def _drive(args) -> int:
+    import datetime
+    import json
+    import sys
+    from pathlib import Path
+
+    from curla_trainer import evaluate, launch
+    from curla_trainer.metrics import read_records
+
+    try:
+        source = evaluate.resolve_agent(args.agent, args.checkpoint)
+        params = evaluate.eval_params(source, args.episodes, args.track, args.traffic,
+                                      args.action, args.seed, args.laps,
+                                      args.max_episode_steps)
+    except Exception as exc:  # noqa: BLE001 - a bad --agent is a usage error: exit 2
+        return _usage_error('drive', exc)
+    name = f'drive-{datetime.datetime.now():%Y%m%d-%H%M%S}'
+    run_dir = Path(args.out) if args.out else Path('runs') / name
+    if (run_dir / 'metrics.csv').exists():
+        return _usage_error('drive', ValueError(f'{run_dir} already holds a run'))
+    bag_dir = None if args.no_bag else Path(args.bag) if args.bag else Path('bags') / name
+    if args.gif and bag_dir is None:
+        return _usage_error('drive', ValueError('--gif needs the bag; drop --no-bag'))
+    trainer = launch.node_params(params, 'curla_trainer')
+    trainer.update(run_dir=str(run_dir), bag_dir=str(bag_dir) if bag_dir else '',
+                   camera_every_eval=1, record_chase=bool(args.gif))
+    if args.gif:
+        launch.node_params(params, 'curla_sim').update(publish_chase=True, chase_width=320,
+                                                       chase_height=180)
+    echo = (lambda line: print(line, file=sys.stderr, flush=True)) if args.json else print
+    echo(f'curla drive: {source.label} ({source.policy_file}) for {args.episodes} episode(s) '
+         f'of {args.laps:g} lap(s) -> {run_dir}' + (f', bag {bag_dir}' if bag_dir else ''))
+    code = launch.run_graph(params, run_dir, pin=not args.no_pin,
+                            echo=lambda line: launch.progress_filter(line) and echo(line.rstrip()))
+    if code != 0 or not (run_dir / 'metrics.csv').exists():
+        echo(f'curla drive: the graph exited with {code}; see {run_dir / "logs"}')
+        return code or 1
+    summary = evaluate.summarize(read_records(run_dir / 'metrics.csv'),
+                                 **_context(args, source), bag=str(bag_dir) if bag_dir else None)
+    evaluate.write_summary(summary, run_dir / 'summary.json')
+    if args.gif:
+        from curla_trainer.bag.export import export_episode
+
+        result = export_episode(bag_dir, 0, args.gif, scale=1, chase_only=True,
+                                max_seconds=args.gif_seconds, stride=2)
+        summary['gif'] = str(result.path)
+        echo(f'curla drive: {result.frames} frames at {result.fps:.0f} fps in {result.path}')
+    print(json.dumps(summary) if args.json else 'curla drive: ' + evaluate.summary_text(summary))
+    if not args.json:
+        print(f'curla drive: results in {run_dir}' + (f', bag {bag_dir}' if bag_dir else ''))
+    return 0
 
 
 # -- curla graph -----------------------------------------------------------------------

@@ -16,6 +16,13 @@ paper) it comes as soon as the mean evaluation laps of the last `gate_window` ro
 `switch_episode` as the fallback. An evaluation episode runs in the current stage's
 environment (its traffic) with the current stage's reward.
 
+Step budgets (beyond the paper): with `total_steps` the run trains for that many
+environment steps instead of `train_episodes` episodes; the training episode that reaches
+the budget is cut there (a truncation), the fixed switch comes at `switch_step` (default
+`switch_fraction` = 1500/3500 of the budget, the paper's point) and, with
+`eval_every_steps`, evaluation rounds come every that many training steps. Evaluation
+steps never count against the budget.
+
 Seeds: training episode i uses `base_seed + i`; evaluation episode j (counted over the run)
 uses `base_seed + EVAL_SEED_OFFSET + j`, so both are reproducible on resume and never
 collide.
@@ -39,6 +46,8 @@ from curla_trainer.rewards import DEFAULT_CONFIG, RewardConfig, RewardKind, Step
 
 EVAL_SEED_OFFSET = 1_000_000
 STATE_VERSION = 1
+PAPER_SWITCH_FRACTION = 1500 / 3500
+"""The paper's switch point as a fraction of the training budget (1,500 of 3,500 episodes)."""
 
 
 class CurriculumError(CurlaTrainerError):
@@ -136,12 +145,23 @@ class CurriculumConfig:
     """Distance between start checkpoints, m (reference code: 50 m)."""
     base_seed: int = 0
     """Seed of training episode 0; see the module docstring for the scheme."""
+    total_steps: int = 0
+    """Training budget in environment steps, 0 = in episodes (`train_episodes`). Episodes
+    run from 100 to 9,000 steps in our sim, so only a step budget is a compute budget."""
+    switch_step: int = 0
+    """Step budget: training step where stage 2 starts; 0 = `switch_fraction` of the budget."""
+    switch_fraction: float = PAPER_SWITCH_FRACTION
+    """Step budget: the switch as a fraction of `total_steps` (paper: 1500/3500)."""
+    eval_every_steps: int = 0
+    """Evaluate every this many training steps instead of every `eval_every` episodes (0 =
+    by episodes)."""
 
     def __post_init__(self):
         for name, enum_cls in _ENUM_FIELDS.items():
             object.__setattr__(self, name, enum_from(enum_cls, getattr(self, name)))
         for name in ('train_episodes', 'switch_episode', 'eval_every', 'traffic',
-                     'gate_min_episode', 'base_seed'):
+                     'gate_min_episode', 'base_seed', 'total_steps', 'switch_step',
+                     'eval_every_steps'):
             value = getattr(self, name)
             if int(value) != value or value < 0:
                 raise ConfigError(f'CurriculumConfig.{name} must be an integer >= 0, got {value}')
@@ -154,6 +174,24 @@ class CurriculumConfig:
         spacing = self.checkpoint_spacing_m
         if not (math.isfinite(spacing) and spacing > 0.0):
             raise ConfigError(f'CurriculumConfig.checkpoint_spacing_m must be > 0, got {spacing}')
+        if not (math.isfinite(self.switch_fraction) and 0.0 <= self.switch_fraction <= 1.0):
+            raise ConfigError('CurriculumConfig.switch_fraction must be in [0, 1], got '
+                              f'{self.switch_fraction}')
+        if self.total_steps and self.switch_step > self.total_steps:
+            raise ConfigError(f'CurriculumConfig.switch_step ({self.switch_step}) is beyond '
+                              f'total_steps ({self.total_steps})')
+
+    @property
+    def step_budget(self) -> bool:
+        """True when the run's budget is `total_steps` environment steps."""
+        return self.total_steps > 0
+
+    @property
+    def switch_at_step(self) -> int:
+        """Step budget: the training step where stage 2 starts."""
+        if self.switch_step:
+            return self.switch_step
+        return int(round(self.switch_fraction * self.total_steps))
 
     def to_dict(self) -> dict:
         """Plain JSON/YAML-friendly dict (enums as their string values)."""
@@ -283,10 +321,15 @@ class CurriculumState:
     """Training episode where stage 2 started, None while in stage 1."""
     checkpoint_s: float = 0.0
     """Unwrapped training start checkpoint, m."""
+    train_steps: int = 0
+    """Environment steps (transitions) of the finished training episodes."""
 
 
 class Curriculum:
     """One agent's schedule: `next_episode()`, then `report(record)` when it ends."""
+
+    saves_checkpoints = True
+    """The trainer checkpoints the agent along this schedule (not when only evaluating)."""
 
     def __init__(
         self,
@@ -320,17 +363,48 @@ class Curriculum:
 
     @property
     def eval_due(self) -> bool:
-        """An evaluation round is owed for the training episodes done."""
-        every = self.config.eval_every
-        return bool(every) and self.state.train_done // every > self.state.eval_rounds_done
+        """An evaluation round is owed for the training episodes (or steps) done."""
+        if self.config.eval_every_steps:
+            owed = self.state.train_steps // self.config.eval_every_steps
+        elif self.config.eval_every:
+            owed = self.state.train_done // self.config.eval_every
+        else:
+            return False
+        return owed > self.state.eval_rounds_done
+
+    @property
+    def training_done(self) -> bool:
+        """The training budget (episodes, or steps with `total_steps`) is used up."""
+        if self.config.step_budget:
+            return self.state.train_steps >= self.config.total_steps
+        return self.state.train_done >= self.config.train_episodes
 
     @property
     def finished(self) -> bool:
-        """All training episodes and the evaluations they earned are done."""
-        return self.state.train_done >= self.config.train_episodes and not self.eval_due
+        """All training episodes (or steps) and the evaluations they earned are done."""
+        return self.training_done and not self.eval_due
+
+    @property
+    def steps_left(self) -> int | None:
+        """Step budget: training steps the next training episode may take; None without one."""
+        if not self.config.step_budget:
+            return None
+        return max(self.config.total_steps - self.state.train_steps, 0)
+
+    def progress(self, record) -> str:
+        """How far the run is after `record`, for the progress line."""
+        if self.config.step_budget:
+            return f'steps {record.total_steps}/{self.config.total_steps}'
+        return f'train {record.train_episode}/{self.config.train_episodes}'
 
     def _apply_fixed_switch(self) -> None:
-        if self.state.switched_at is None and self.state.train_done >= self.config.switch_episode:
+        if self.state.switched_at is not None:
+            return
+        if self.config.step_budget:
+            due = self.state.train_steps >= self.config.switch_at_step
+        else:
+            due = self.state.train_done >= self.config.switch_episode
+        if due:
             self.state.switched_at = self.state.train_done
 
     def next_episode(self) -> EpisodePlan | None:
@@ -368,8 +442,9 @@ class Curriculum:
         """Feed a step's laps (moves the training checkpoint; no-op in evaluation)."""
         self.state.checkpoint_s = self.starts.observe(laps)
 
-    def report(self, episode: int, eval: bool, laps: float) -> None:  # noqa: A002
-        """Count a finished episode (pass the record's episode, eval and laps)."""
+    def report(self, episode: int, eval: bool, laps: float,  # noqa: A002
+               steps: int = 0) -> None:
+        """Count a finished episode (pass the record's episode, eval, laps and steps)."""
         plan = self.next_episode()
         if plan is None or plan.episode != episode or plan.eval != bool(eval):
             raise CurriculumError(
@@ -388,6 +463,7 @@ class Curriculum:
                 self._maybe_gate_switch()
         else:
             state.train_done += 1
+            state.train_steps += int(steps)
         self._apply_fixed_switch()
 
     def _maybe_gate_switch(self) -> None:
@@ -437,3 +513,60 @@ class Curriculum:
     def from_json(cls, text: str, track_length_m: float | None = None) -> 'Curriculum':
         """Inverse of `to_json`."""
         return cls.from_dict(json.loads(text), track_length_m)
+
+
+class EvalSchedule(Curriculum):
+    """`episodes` evaluation episodes from the lap start, nothing else (`curla eval`, `drive`).
+
+    Evaluation episode j uses seed `base_seed + j` (the traffic's placement; an empty road
+    is the same every time) and the agent's final-stage reward (stage 2: the collision
+    penalty for curla and onefold), so returns compare with a run's late evaluations.
+    """
+
+    saves_checkpoints = False
+
+    def __init__(self, agent: AgentSpec | str, episodes: int, traffic: int = 0,
+                 base_seed: int = 0, track_length_m: float | None = None):
+        if int(episodes) != episodes or episodes < 1:
+            raise ConfigError(f'evaluation needs >= 1 episode, got {episodes}')
+        config = CurriculumConfig(train_episodes=0, switch_episode=0, eval_every=0,
+                                  traffic=traffic, base_seed=base_seed,
+                                  start_policy=StartPolicy.LAP_START)
+        super().__init__(agent, config, track_length_m=track_length_m)
+        self.episodes = int(episodes)
+
+    @property
+    def finished(self) -> bool:
+        """All evaluation episodes are done."""
+        return self.state.evals_done >= self.episodes
+
+    @property
+    def steps_left(self) -> None:
+        """No step budget: evaluation episodes run to their end."""
+        return None
+
+    def progress(self, record) -> str:
+        """'eval 2/5' for the progress line."""
+        return f'eval {record.episode + 1}/{self.episodes}'
+
+    def next_episode(self) -> EpisodePlan | None:
+        """The next evaluation episode (None when all are done)."""
+        if self.finished:
+            return None
+        j = self.state.evals_done
+        return EpisodePlan(
+            episode=j, train_episode=0, eval=True, eval_index=j, agent=self.agent.name,
+            stage=2, reward=self.agent.reward, penalty=self.agent.penalty(2),
+            traffic=self.config.traffic, seed=self.config.base_seed + j, start_s=0.0,
+            start_policy=StartPolicy.LAP_START,
+        )
+
+    def report(self, episode: int, eval: bool, laps: float,  # noqa: A002
+               steps: int = 0) -> None:
+        """Count a finished evaluation episode."""
+        plan = self.next_episode()
+        if plan is None or plan.episode != episode or not eval:
+            raise CurriculumError(f'report of episode {episode} (eval={eval}) does not match '
+                                  'the evaluation schedule')
+        self.state.episodes_done += 1
+        self.state.evals_done += 1

@@ -24,6 +24,7 @@ contact that lasts several steps is one event.
 """
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from enum import Enum
 from typing import NamedTuple
@@ -51,6 +52,8 @@ class Termination(Enum):
     """The configured step cap was reached (not in the paper; a truncation)."""
     ABORTED = 'aborted'
     """Ended from outside (Ctrl-C, shutdown, sim failure); a truncation."""
+    BUDGET = 'budget'
+    """The run's training step budget ran out in this episode (a truncation)."""
 
     @property
     def is_failure(self) -> bool:
@@ -114,6 +117,22 @@ class StepStatus(NamedTuple):
     """Reward of the transition into this state (0 at step 0)."""
 
 
+def step_status(status: Mapping[str, float], stamp_ns: int, reward: float) -> StepStatus:
+    """The episode-rules input for state k: status_k's fields at sim time stamp_k, reward_k.
+
+    The one conversion from status values to `StepStatus`: the trainer node must use it too,
+    or the live and recomputed records can differ in the last bit (e.g. of time_s).
+    """
+    return StepStatus(
+        sim_time_s=int(stamp_ns) / 1e9,
+        speed_kmh=float(status['speed_kmh']),
+        d=float(status['d']),
+        laps=float(status['laps']),
+        collision_intensity=float(status['collision_intensity']),
+        reward=float(reward),
+    )
+
+
 class StepOutcome(NamedTuple):
     """What the tracker concludes from one state."""
 
@@ -165,6 +184,9 @@ class EpisodeRecord:
     """Start position along the lap, m of arc length."""
     wall_time_s: float = 0.0
     """Unix time when the episode ended (set by the trainer; 0 when unknown)."""
+    total_steps: int = 0
+    """Training environment steps of the run up to the end of this episode (evaluation
+    episodes add none: theirs is the count they were evaluated at)."""
 
     def __post_init__(self):
         self.termination = enum_from(Termination, self.termination)
@@ -188,8 +210,13 @@ class EpisodeTracker:
         self.rules = rules or EpisodeRules()
         self.reset()
 
-    def reset(self) -> None:
-        """Forget everything: the next `step` is step 0 of a new episode."""
+    def reset(self, step_limit: int | None = None) -> None:
+        """Forget everything: the next `step` is step 0 of a new episode.
+
+        `step_limit` ends the episode after that many transitions with
+        `Termination.BUDGET` (the run's remaining step budget); None = no limit.
+        """
+        self._limit = step_limit
         self._count = 0  # states fed
         self._t0 = 0.0
         self._last_t = 0.0
@@ -249,6 +276,8 @@ class EpisodeTracker:
             return Termination.STOPPED, low_since
         if rules.max_steps and self._count >= rules.max_steps:
             return Termination.STEP_CAP, low_since
+        if self._limit is not None and self._count >= self._limit:
+            return Termination.BUDGET, low_since
         return None, low_since
 
     def check(self, status: StepStatus) -> Termination | None:
@@ -259,8 +288,9 @@ class EpisodeTracker:
 
     def step(self, status: StepStatus) -> StepOutcome:
         """Feed one state (step 0 first) and its reward; returns whether it ends the episode."""
-        reason = self.check(status)
-        _, low_since = self._evaluate(status)
+        if self.done:
+            raise EpisodeError(f'episode already ended ({self.reason.value}); call reset()')
+        reason, low_since = self._evaluate(status)
         t = float(status.sim_time_s)
         speed_mps = abs(float(status.speed_kmh)) / 3.6
         if self._count == 0:
@@ -299,6 +329,7 @@ class EpisodeTracker:
         traffic: int,
         start_s: float,
         wall_time_s: float = 0.0,
+        total_steps: int = 0,
     ) -> EpisodeRecord:
         """The finished episode's record (raises if it has not ended)."""
         if not self.done:
@@ -325,4 +356,5 @@ class EpisodeTracker:
             traffic=int(traffic),
             start_s=float(start_s),
             wall_time_s=float(wall_time_s),
+            total_steps=int(total_steps),
         )

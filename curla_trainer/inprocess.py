@@ -4,8 +4,11 @@ The same cores as the graph, called in the graph's order (sim -> encoder -> trai
 agent -> sim), so it is the reference the graph is measured and checked against.
 """
 
+import os
 import time
 from collections.abc import Callable
+from pathlib import Path
+from typing import NamedTuple
 
 from curla_sim.types import Control, EpisodeConfig
 from curla_sim.world import World
@@ -52,3 +55,142 @@ def run_steps(world: World, encoder, agent, core: TrainerCore, steps: int,
         if n == 0:
             break
     return done / (time.perf_counter() - t0)
+
+
+CHECKPOINT_NAME = 'agent.pt'
+"""The agent checkpoint in runs/NAME/checkpoints/ (the agent node writes the same file)."""
+
+
+class Loop(NamedTuple):
+    """The four cores of one run, wired as the graph wires them."""
+
+    world: World
+    encoder: object
+    agent: object
+    core: TrainerCore
+
+
+def build_loop(params: dict, run_dir: Path | None = None, resume: bool = False,
+               agent=None, curriculum=None) -> Loop:
+    """The cores of a resolved params file (as `curla train` writes it), in one process.
+
+    `agent` replaces the one the agent parameters describe (e.g. a loaded policy), and
+    `curriculum` the trainer's schedule (e.g. an evaluation schedule).
+    """
+    import torch
+
+    from curla_agent.online import AgentMode, OnlineAgent, agent_configs
+    from curla_agent.vae.encoder import load_encoder
+    from curla_sim.world import SimConfig
+    from curla_trainer.trainer import evaluation_schedule, trainer_config
+
+    # One torch thread, as every node: the processes share the machine's cores.
+    torch.set_num_threads(1)
+    sim_p, enc_p, agent_p, trainer_p = (
+        params.get(n, {}).get('ros__parameters', {})
+        for n in ('curla_sim', 'curla_encoder', 'curla_agent', 'curla_trainer'))
+    encoder = load_encoder(enc_p.get('target', 'segmentation'), enc_p.get('weights') or None,
+                           threads=int(enc_p.get('threads', 1)),
+                           backend=enc_p.get('backend', 'onnxruntime'))
+    if agent is None:
+        ppo, online = agent_configs({k: v for k, v in agent_p.items()
+                                     if k in agent_params_keys()})
+        agent = OnlineAgent(ppo, online, AgentMode.TRAIN)
+    config = trainer_config(trainer_p)
+    world = World(SimConfig.from_params({**sim_p, 'track': trainer_p.get('track', 'highway')}))
+    try:
+        if resume:
+            core = TrainerCore.resume(config, world.track.length, run_dir)
+        else:
+            curriculum = curriculum or evaluation_schedule(trainer_p, world.track.length)
+            core = TrainerCore(config, world.track.length, run_dir, curriculum=curriculum)
+    except BaseException:
+        world.close()
+        raise
+    return Loop(world, encoder, agent, core)
+
+
+def agent_params_keys() -> set[str]:
+    """The agent parameters that shape learning (the rest are the node's own)."""
+    from curla_agent.online import agent_params_defaults
+
+    return set(agent_params_defaults())
+
+
+BEST_NAME = 'best.json'
+
+
+class BestEval:
+    """The best evaluation episode so far (laps, then speed) and its checkpoint best.pt.
+
+    As SB3's EvalCallback keeps `best_model`: a run's last checkpoint is not always its
+    best policy, and shipping one needs the best.
+    """
+
+    def __init__(self, path: Path, laps: float = -1.0, speed: float = -1.0):
+        self.path, self.laps, self.speed = path, laps, speed
+
+    @classmethod
+    def load(cls, path: Path) -> 'BestEval':
+        """Read best.json if there is one."""
+        import json
+
+        if not path.exists():
+            return cls(path)
+        data = json.loads(path.read_text())
+        return cls(path, float(data['laps']), float(data['avg_speed_kmh']))
+
+    def improves(self, record) -> bool:
+        """More laps, or as many (within 1e-6) at a higher average speed."""
+        if abs(record.laps - self.laps) <= 1e-6:
+            return record.avg_speed_kmh > self.speed
+        return record.laps > self.laps
+
+    def save(self, record) -> None:
+        """Remember `record` (call after writing best.pt)."""
+        import json
+
+        self.laps, self.speed = record.laps, record.avg_speed_kmh
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_suffix('.tmp')
+        tmp.write_text(json.dumps(record.as_row(), indent=2))
+        os.replace(tmp, self.path)
+
+
+def train(params: dict, run_dir: Path, resume: bool = False,
+          echo: Callable[[str], None] = print) -> int:
+    """`curla train --in-process`: the whole run in this process, checkpointing as the graph.
+
+    The same cores, order and checkpoints (runs/NAME/checkpoints/agent.pt, then
+    trainer_state.json) as the four-node graph, without ROS and without a bag; a resumed
+    run continues from the last checkpoint. Returns 0 when the curriculum is finished.
+    """
+    from curla_trainer.trainer import progress_line
+
+    checkpoint = run_dir / 'checkpoints' / CHECKPOINT_NAME
+    best = BestEval.load(run_dir / 'checkpoints' / BEST_NAME)
+    loop = build_loop(params, run_dir, resume)
+    if resume:
+        loop.agent.load(checkpoint)
+    try:
+        while not loop.core.finished:
+            t0 = time.perf_counter()
+            record, states = run_episode(loop.world, loop.encoder, loop.agent, loop.core)
+            if record is None:
+                break
+            echo(progress_line(record, loop.core.curriculum, states,
+                               time.perf_counter() - t0))
+            if record.eval and best.improves(record):
+                loop.agent.save(best.path.with_suffix('.pt'))
+                best.save(record)
+            if loop.core.checkpoint_due:
+                loop.agent.save(checkpoint)
+                loop.core.save_state()
+    except KeyboardInterrupt:
+        echo('curla train: interrupted; the last checkpoint stays')
+        return 130
+    finally:
+        loop.core.close()
+        loop.world.close()
+    echo('run finished')
+    return 0

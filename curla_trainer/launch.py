@@ -16,6 +16,7 @@ from pathlib import Path
 import yaml
 
 from curla_trainer.errors import ConfigError
+from curla_trainer.trainer import TRAINER_PARAMS
 
 CONFIG_DIR = Path(__file__).resolve().parent / 'config'
 DEFAULT_PARAMS = CONFIG_DIR / 'curla.yaml'
@@ -83,18 +84,43 @@ def resolve(base: dict, preset: str | None, overrides: dict, run_dir: Path,
         if preset not in presets:
             raise ConfigError(f'unknown preset {preset!r}; valid: {", ".join(presets)}')
         trainer.update(presets[preset] or {})
-    unknown = set(overrides) - set(trainer)
+    unknown = set(overrides) - set(trainer) - set(TRAINER_PARAMS)
     if unknown:
         raise ConfigError(f'unknown trainer parameters {sorted(unknown)}')
     trainer.update({k: v for k, v in overrides.items() if v is not None})
     trainer.update(run_dir=str(run_dir), bag_dir=str(bag_dir) if bag_dir else '',
                    resume=bool(resume))
+    for name in ('laps', 'switch_fraction'):
+        trainer[name] = float(trainer.get(name, TRAINER_PARAMS[name]))
     node_params(params, 'curla_sim')['track'] = trainer['track']
     agent = node_params(params, 'curla_agent')
     agent.update(checkpoint_dir=str(run_dir / 'checkpoints'),
                  tensorboard_dir=str(run_dir / 'tb' / 'agent'), load_on_start=bool(resume))
-    agent.setdefault('seed', trainer['seed'])
+    # The run's seed seeds the agent too (weights, sampling, minibatches), unless the
+    # params file sets the agent's own; a seed given on the command line always does.
+    if overrides.get('seed') is not None or 'seed' not in agent:
+        agent['seed'] = int(trainer['seed'])
     return params
+
+
+def budget_text(trainer: dict) -> str:
+    """'200000 steps (switch at 85714, eval every 10 episodes)' for the start-up line."""
+    every = (f'{trainer["eval_every_steps"]} steps' if trainer.get('eval_every_steps')
+             else f'{trainer["eval_every"]} episodes')
+    if trainer.get('total_steps'):
+        switch = trainer.get('switch_step') or round(
+            float(trainer['switch_fraction']) * trainer['total_steps'])
+        return f'{trainer["total_steps"]} steps (switch at step {switch}, eval every {every})'
+    return (f'{trainer["train_episodes"]} episodes (switch at {trainer["switch_episode"]}, '
+            f'eval every {every})')
+
+
+def write_params(params: dict, run_dir: Path) -> Path:
+    """Write the resolved parameters to runs/NAME/params.yaml (what every node reads)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path = run_dir / 'params.yaml'
+    path.write_text(yaml.safe_dump(params, sort_keys=False))
+    return path
 
 
 def node_argv(module: str, node: str, params_file: Path) -> list[str]:
@@ -104,11 +130,12 @@ def node_argv(module: str, node: str, params_file: Path) -> list[str]:
     return python_module_command(module, params_file=params_file) + ['-r', f'__node:={node}']
 
 
-def _progress(line: str) -> bool:
+def progress_filter(line: str) -> bool:
+    """The node log lines `curla train` shows: episodes, the end, errors and warnings."""
     return 'episode' in line or 'run finished' in line or 'ERROR' in line or 'WARN' in line
 
 
-def run_graph(params: dict, run_dir: Path, poll: float = 0.5, echo=_progress,
+def run_graph(params: dict, run_dir: Path, poll: float = 0.5, echo=progress_filter,
               pin: bool = True) -> int:
     """Start the nodes, wait for the trainer to finish (or a node to die, or Ctrl-C).
 
@@ -119,8 +146,7 @@ def run_graph(params: dict, run_dir: Path, poll: float = 0.5, echo=_progress,
     run_dir.mkdir(parents=True, exist_ok=True)
     logs = run_dir / 'logs'
     logs.mkdir(exist_ok=True)
-    params_file = run_dir / 'params.yaml'
-    params_file.write_text(yaml.safe_dump(params, sort_keys=False))
+    params_file = write_params(params, run_dir)
     env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': os.environ.get(
         'ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST'), 'PYTHONUNBUFFERED': '1'}
     plan = cpu_plan([node for node, _ in NODES]) if pin else {}

@@ -17,6 +17,9 @@ from curla_trainer.errors import CurlaTrainerError
 
 METRICS_FILE = 'metrics.csv'
 COLUMNS = EpisodeRecord.field_names()
+# Columns added after files were first written: a file without them still reads (their
+# defaults), so published metrics stay plottable.
+LATER_COLUMNS = {'total_steps': 0}
 _TYPES = {f.name: f.type for f in fields(EpisodeRecord)}
 _TRUE = {'1', 'true', 'True'}
 _FALSE = {'0', 'false', 'False'}
@@ -126,16 +129,16 @@ def read_records(path: str | os.PathLike) -> list[EpisodeRecord]:
     if not rows:
         return []
     header = rows[0]
-    missing = [c for c in COLUMNS if c not in header]
+    missing = [c for c in COLUMNS if c not in header and c not in LATER_COLUMNS]
     if missing:
         raise MetricsError(f'{path}: missing columns {missing}')
-    index = {name: header.index(name) for name in COLUMNS}
+    index = {name: header.index(name) for name in COLUMNS if name in header}
     records = []
     for line, row in enumerate(rows[1:], start=2):
         if not row:
             continue
         values = {name: _parse(name, row[i], line) for name, i in index.items()}
-        records.append(EpisodeRecord(**values))
+        records.append(EpisodeRecord(**{**LATER_COLUMNS, **values}))
     return records
 
 

@@ -14,9 +14,14 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
-from curla_trainer.bag.analyze import step_status
-from curla_trainer.curriculum import Curriculum, CurriculumConfig, EpisodePlan
-from curla_trainer.episode import EpisodeRecord, EpisodeRules, EpisodeTracker, Termination
+from curla_trainer.curriculum import Curriculum, CurriculumConfig, EpisodePlan, EvalSchedule
+from curla_trainer.episode import (
+    EpisodeRecord,
+    EpisodeRules,
+    EpisodeTracker,
+    Termination,
+    step_status,
+)
 from curla_trainer.errors import ConfigError
 from curla_trainer.metrics import MetricsWriter, TensorBoardLogger, truncate_after
 from curla_trainer.rewards import DEFAULT_CONFIG, RewardConfig
@@ -47,6 +52,62 @@ class TrainerConfig:
     def __post_init__(self):
         if self.checkpoint_every < 1:
             raise ConfigError(f'checkpoint_every must be >= 1, got {self.checkpoint_every}')
+
+
+_CUR, _RULES = CurriculumConfig(), EpisodeRules()
+TRAINER_PARAMS = {
+    'agent': 'curla', 'track': 'highway', 'train_episodes': _CUR.train_episodes,
+    'switch_episode': _CUR.switch_episode, 'eval_every': _CUR.eval_every,
+    'eval_episodes': _CUR.eval_episodes, 'traffic': _CUR.traffic, 'seed': _CUR.base_seed,
+    'switch_mode': _CUR.switch_mode.value, 'start_policy': _CUR.start_policy.value,
+    'gate_laps': _CUR.gate_laps, 'total_steps': _CUR.total_steps,
+    'switch_step': _CUR.switch_step, 'switch_fraction': _CUR.switch_fraction,
+    'eval_every_steps': _CUR.eval_every_steps, 'max_episode_steps': _RULES.max_steps,
+    'laps': _RULES.laps_to_finish, 'checkpoint_every': 10, 'reward_json': '',
+    'evaluate_episodes': 0,
+}
+"""The trainer's run parameters (the `curla_trainer` section of curla.yaml) and defaults."""
+
+
+def trainer_config(p: dict) -> TrainerConfig:
+    """The TrainerConfig of a `TRAINER_PARAMS`-shaped mapping (missing keys: defaults)."""
+    p = {**TRAINER_PARAMS, **p}
+    curriculum = CurriculumConfig(
+        train_episodes=p['train_episodes'], switch_episode=p['switch_episode'],
+        eval_every=p['eval_every'], eval_episodes=p['eval_episodes'], traffic=p['traffic'],
+        base_seed=p['seed'], switch_mode=p['switch_mode'], start_policy=p['start_policy'],
+        gate_laps=p['gate_laps'], total_steps=p['total_steps'], switch_step=p['switch_step'],
+        switch_fraction=float(p['switch_fraction']), eval_every_steps=p['eval_every_steps'],
+    )
+    reward = (RewardConfig.from_dict(json.loads(p['reward_json'])) if p['reward_json']
+              else RewardConfig())
+    return TrainerConfig(
+        agent=p['agent'], curriculum=curriculum, reward=reward,
+        rules=EpisodeRules(max_steps=p['max_episode_steps'],
+                           laps_to_finish=float(p['laps'])),
+        checkpoint_every=p['checkpoint_every'], track=p['track'],
+    )
+
+
+def progress_line(record: EpisodeRecord, curriculum: Curriculum, states: int,
+                  wall_s: float) -> str:
+    """The one line per episode that `curla train`, `eval` and `drive` print."""
+    kind = 'eval ' if record.eval else 'train'
+    return (f'episode {record.episode:>5} [{kind}] {curriculum.progress(record)} '
+            f'stage {record.stage} '
+            f'laps {record.laps:6.3f} {record.avg_speed_kmh:5.1f} km/h '
+            f'collisions {record.collisions:>3} return {record.episode_return:8.2f} '
+            f'{record.termination.value:<9} {states} steps '
+            f'{states / max(wall_s, 1e-9):5.1f} steps/s')
+
+
+def evaluation_schedule(p: dict, track_length_m: float) -> EvalSchedule | None:
+    """With `evaluate_episodes` > 0 only that many evaluation episodes run (`curla drive`)."""
+    p = {**TRAINER_PARAMS, **p}
+    if not p['evaluate_episodes']:
+        return None
+    return EvalSchedule(p['agent'], p['evaluate_episodes'], p['traffic'], p['seed'],
+                        track_length_m)
 
 
 class StepDecision(NamedTuple):
@@ -115,6 +176,7 @@ class TrainerCore:
                 self._tb = TensorBoardLogger(self.run_dir / 'tb')
         self.plan: EpisodePlan | None = None
         self._reward_fn = None
+        self._step_limit: int | None = None
         self._step = 0
         self._t_start = time.time()
         self.records: list[EpisodeRecord] = []
@@ -151,7 +213,8 @@ class TrainerCore:
         """Start `plan`'s episode: the next on_step is its state 0."""
         self.plan = plan
         self.curriculum.begin(plan)
-        self.tracker.reset()
+        self._step_limit = None if plan.eval else self.curriculum.steps_left
+        self.tracker.reset(step_limit=self._step_limit)
         self._reward_fn = plan.step_reward(self.config.reward)
         self._step = 0
 
@@ -184,7 +247,8 @@ class TrainerCore:
         plan = self.plan
         record = self.tracker.record(**plan.record_fields(),
                                      wall_time_s=time.time() - self._t_start)
-        self.curriculum.report(record.episode, record.eval, record.laps)
+        self.curriculum.report(record.episode, record.eval, record.laps, record.steps)
+        record.total_steps = self.curriculum.state.train_steps
         if self._metrics is not None:
             self._metrics.write(record)
         if self._tb is not None:
@@ -196,6 +260,8 @@ class TrainerCore:
     @property
     def checkpoint_due(self) -> bool:
         """True right after every checkpoint_every-th finished episode, and at the end."""
+        if not self.curriculum.saves_checkpoints:
+            return False
         done = self.curriculum.state.episodes_done
         return done > 0 and (done % self.config.checkpoint_every == 0 or self.finished)
 
@@ -219,6 +285,7 @@ class TrainerCore:
             row['sim_episode'] = int(sim_episode)
         row['finished'] = self.finished
         row['rules'] = asdict(self.config.rules)
+        row['step_limit'] = self._step_limit
         row['track'] = self.track_name
         return json.dumps(row)
 

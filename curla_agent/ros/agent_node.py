@@ -4,7 +4,6 @@ Thin: messages become numpy values, the pure OnlineAgent decides and learns, res
 back out as messages. `python -m curla_agent.ros.agent_node` starts it.
 """
 
-import dataclasses
 import math
 import time
 from pathlib import Path
@@ -17,8 +16,13 @@ from sensor_msgs.msg import Image, JointState
 from std_srvs.srv import Trigger
 
 from curla_agent.errors import CurlaAgentError
-from curla_agent.online import AgentMode, OnlineAgent, OnlineConfig
-from curla_agent.ppo import PPOConfig
+from curla_agent.online import (
+    PPO_PARAMS,
+    AgentMode,
+    OnlineAgent,
+    agent_configs,
+    agent_params_defaults,
+)
 from curla_sim.ros import topics
 from curla_sim.ros.common import (
     lean_publisher,
@@ -30,10 +34,6 @@ from curla_sim.ros.common import (
 )
 from curla_sim.ros.join import StampJoin
 
-# PPOConfig fields exposed as parameters (fixed after start: the networks depend on them).
-PPO_PARAMS = ('lr', 'horizon', 'batch_size', 'epochs', 'gamma', 'gae_lambda', 'clip_eps',
-              'entropy_coef', 'value_coef', 'initial_std', 'z_dim', 'max_grad_norm',
-              'action_distribution')
 MEASUREMENTS = ('steer', 'throttle', 'speed_mps')
 CHECKPOINT_NAME = 'agent.pt'
 
@@ -43,24 +43,26 @@ class AgentNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('curla_agent', **kwargs)
-        ppo_defaults, online_defaults = PPOConfig(), OnlineConfig()
         self.declare_parameter('mode', AgentMode.TRAIN.value)
         self.declare_parameter('checkpoint_dir', '')
         self.declare_parameter('load_on_start', False)
+        self.declare_parameter('policy_file', '')
         self.declare_parameter('tensorboard_dir', '')
-        self.declare_parameter('seed', ppo_defaults.seed)
         self.declare_parameter('reward_timeout_s', 2.0)
-        self.declare_parameter('speed_scale', online_defaults.measurement_scale[2])
-        for name in PPO_PARAMS:
-            self.declare_parameter(name, getattr(ppo_defaults, name))
+        learning = agent_params_defaults()
+        for name, default in learning.items():
+            self.declare_parameter(name, default)
 
         p = self._param
-        ppo = dataclasses.replace(ppo_defaults, seed=p('seed'),
-                                  **{n: p(n) for n in PPO_PARAMS})
-        online = dataclasses.replace(online_defaults,
-                                     measurement_scale=(1.0, 1.0, p('speed_scale')))
-        self.agent = OnlineAgent(ppo, online, AgentMode.from_name(p('mode')),
-                                 warn=self.get_logger().warning)
+        mode = AgentMode.from_name(p('mode'))
+        if p('policy_file'):
+            # A trained policy to act with: its own file says what networks it needs.
+            self.agent = OnlineAgent.from_file(p('policy_file'), mode,
+                                               warn=self.get_logger().warning)
+        else:
+            ppo, online = agent_configs({n: p(n) for n in learning})
+            self.agent = OnlineAgent(ppo, online, mode, warn=self.get_logger().warning)
+        ppo = self.agent.ppo
         self.join = StampJoin(('latent', 'status', 'reward'), timeout_s=p('reward_timeout_s'),
                               partial_ok=('latent', 'status'))
         self._writer = None
@@ -190,7 +192,7 @@ class AgentNode(Node):
                     mode = AgentMode.from_name(param.value)
                 except CurlaAgentError as exc:
                     return SetParametersResult(successful=False, reason=str(exc))
-            elif param.name in PPO_PARAMS + ('seed', 'speed_scale'):
+            elif param.name in PPO_PARAMS + ('speed_scale', 'policy_file'):
                 return SetParametersResult(
                     successful=False,
                     reason=f'{param.name} is fixed once the agent is built; restart the node '

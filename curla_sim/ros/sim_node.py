@@ -72,12 +72,7 @@ class SimNode(Node):
             read_only = name in STARTUP_PARAMS
             self.declare_parameter(name, default, ParameterDescriptor(read_only=read_only))
         p = {name: self.get_parameter(name).value for name in STARTUP_PARAMS}
-        self.world = World(SimConfig(
-            track=p['track'], control_period=p['control_period'], substeps=p['substeps'],
-            camera=CameraConfig(width=p['camera_width'], height=p['camera_height']),
-            segmentation=p['segmentation'], max_traffic=p['max_traffic'],
-            use_brake=p['use_brake'],
-        ))
+        self.world = World(SimConfig.from_params(p))
         self._chase = (p['chase_width'], p['chase_height']) if p['publish_chase'] else None
         self.add_on_set_parameters_callback(self._validate_parameters)
 

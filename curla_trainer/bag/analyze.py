@@ -16,23 +16,7 @@ from dataclasses import dataclass, field
 from curla_sim.ros import topics
 from curla_trainer.bag.cdr import episode_summary, joint_state_values
 from curla_trainer.bag.reader import BagError, BagReader
-from curla_trainer.episode import EpisodeRecord, EpisodeRules, EpisodeTracker, StepStatus
-
-
-def step_status(status: Mapping[str, float], stamp_ns: int, reward: float) -> StepStatus:
-    """The episode-rules input for state k: status_k's fields at sim time stamp_k, reward_k.
-
-    The one conversion from messages to `StepStatus`: the trainer node must use it too,
-    or the live and recomputed records can differ in the last bit (e.g. of time_s).
-    """
-    return StepStatus(
-        sim_time_s=int(stamp_ns) / 1e9,
-        speed_kmh=float(status['speed_kmh']),
-        d=float(status['d']),
-        laps=float(status['laps']),
-        collision_intensity=float(status['collision_intensity']),
-        reward=float(reward),
-    )
+from curla_trainer.episode import EpisodeRecord, EpisodeRules, EpisodeTracker, step_status
 
 
 @dataclass
@@ -89,7 +73,7 @@ def read_steps(reader: BagReader) -> tuple[list[Step], dict[int, dict]]:
 def _context(summary: Mapping, episode: int, evaluation: bool) -> dict:
     """The record fields the bag does not measure, from the trainer's summary."""
     defaults = {'train_episode': 0, 'agent': '', 'stage': 0, 'seed': 0, 'traffic': 0,
-                'start_s': 0.0, 'wall_time_s': 0.0}
+                'start_s': 0.0, 'wall_time_s': 0.0, 'total_steps': 0}
     out = {k: summary.get(k, v) for k, v in defaults.items()}
     out['episode'] = int(summary.get('episode', episode))
     out['eval'] = bool(summary.get('eval', evaluation))
@@ -122,7 +106,8 @@ def analyze_steps(steps: Iterable[Step], summaries: Mapping[int, dict] | None = 
         summary = dict(summaries.get(index, {}))
         # The trainer's summary carries the episode rules it ran with (e.g. a step cap).
         tracker.rules = rules or EpisodeRules(**summary.get('rules', {}))
-        tracker.reset()
+        # ... and the step budget left when it started (a training run with --total-steps).
+        tracker.reset(step_limit=summary.get('step_limit'))
         used: list[Step] = []
         end_step = None
         for step in group:

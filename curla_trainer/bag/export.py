@@ -73,8 +73,14 @@ def _overlay(image, text: str):
 
 
 def export_episode(path, episode: int, out, fps: float = 0.0, scale: int = 3,
-                   overlay: bool = True) -> ExportResult:
-    """Write episode `episode`'s frames to `out` (.gif or .mp4)."""
+                   overlay: bool = True, chase_only: bool = False,
+                   max_seconds: float = 0.0, stride: int = 1) -> ExportResult:
+    """Write episode `episode`'s frames to `out` (.gif or .mp4).
+
+    `chase_only` shows the chase view alone (when the bag has it), `max_seconds` keeps
+    the first that many sim seconds (0 = all) and `stride` every stride-th frame: a short
+    clip for a README.
+    """
     from PIL import Image
 
     out = Path(out)
@@ -98,6 +104,10 @@ def export_episode(path, episode: int, out, fps: float = 0.0, scale: int = 3,
         total += s.reward.get('reward', 0.0) if s.reward.get('step', 1.0) else 0.0
         info[s.stamp_ns] = (s.status, s.reward, total)
     lo, hi = group[0].stamp_ns, group[-1].stamp_ns
+    if max_seconds > 0:
+        hi = min(hi, lo + int(max_seconds * 1e9))
+    if stride < 1:
+        raise BagError(f'stride must be an integer >= 1, got {stride}')
     frames: dict[int, dict[str, np.ndarray]] = {}
     present = set()
     for msg, decoded in reader.scan(decode=CAMERA_STREAMS, topics=CAMERA_STREAMS,
@@ -112,6 +122,10 @@ def export_episode(path, episode: int, out, fps: float = 0.0, scale: int = 3,
         raise BagError(f'episode {episode} has no camera frames in {path} (training '
                        'episodes keep every Nth frame; see RecordingConfig.camera_every_train)')
     streams = tuple(t for t in CAMERA_STREAMS if t in present)
+    if chase_only and topics.CHASE_IMAGE in present:
+        streams = (topics.CHASE_IMAGE,)
+        stamps = sorted(s for s, f in frames.items() if topics.CHASE_IMAGE in f)
+    stamps = stamps[::stride]
     if fps <= 0:
         gaps = np.diff(stamps)
         fps = 1e9 / float(np.median(gaps)) if len(gaps) else 10.0

@@ -24,7 +24,8 @@ curla_agent:
     checkpoint_dir: ''      # filled in by `curla train`: runs/NAME/checkpoints
     tensorboard_dir: ''     # filled in by `curla train`: runs/NAME/tb/agent
     load_on_start: false    # true on `curla train --resume`
-    seed: 0
+    policy_file: ''         # a trained policy to act with (`curla drive`); '' = learn
+    # seed: the trainer's seed (`curla train --seed`) unless set here
 curla_trainer:
   ros__parameters:
     agent: curla            # sca | onefold | curla
@@ -32,6 +33,12 @@ curla_trainer:
     train_episodes: 3500    # paper protocol
     switch_episode: 1500
     eval_every: 10
+    eval_episodes: 1        # evaluation episodes per round
+    total_steps: 0          # > 0: a budget of environment steps instead of train_episodes
+    switch_step: 0          # with total_steps: switch here (0 = switch_fraction of the budget)
+    switch_fraction: 0.42857142857142855  # 1500/3500, the paper's switch point
+    eval_every_steps: 0     # > 0: evaluate every this many training steps, not episodes
+    laps: 3.0               # laps that end an episode (paper: 3)
     traffic: 20             # cars in the traffic stage
     seed: 0
     switch_mode: fixed      # fixed | gated (beyond the paper)

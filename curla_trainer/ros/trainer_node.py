@@ -33,21 +33,22 @@ from curla_sim.ros.common import (
     values_of,
 )
 from curla_sim.track import get_track
-from curla_trainer.curriculum import CurriculumConfig, StartPolicy, SwitchMode
-from curla_trainer.episode import EpisodeRules, Termination
-from curla_trainer.rewards import RewardConfig
-from curla_trainer.trainer import SettleGate, TrainerConfig, TrainerCore
+from curla_trainer.episode import Termination
+from curla_trainer.trainer import (
+    TRAINER_PARAMS,
+    SettleGate,
+    TrainerCore,
+    evaluation_schedule,
+    progress_line,
+    trainer_config,
+)
 
-_CUR, _RULES, _TR = CurriculumConfig(), EpisodeRules(), TrainerConfig()
+# The run's parameters (TRAINER_PARAMS) plus the node's own.
 PARAMS = {
-    'agent': _TR.agent, 'run_dir': '', 'bag_dir': '', 'resume': False, 'track': 'highway',
-    'train_episodes': _CUR.train_episodes, 'switch_episode': _CUR.switch_episode,
-    'eval_every': _CUR.eval_every, 'traffic': _CUR.traffic, 'seed': _CUR.base_seed,
-    'switch_mode': _CUR.switch_mode.value, 'start_policy': _CUR.start_policy.value,
-    'gate_laps': _CUR.gate_laps, 'max_episode_steps': _RULES.max_steps,
-    'checkpoint_every': _TR.checkpoint_every, 'camera_every_train': 10,
-    'camera_every_eval': 1, 'stall_timeout_s': 10.0, 'sim_node': 'curla_sim',
-    'agent_node': 'curla_agent', 'reward_json': '', 'settle_s': 1.0,
+    **TRAINER_PARAMS, 'run_dir': '', 'bag_dir': '', 'resume': False,
+    'camera_every_train': 10, 'camera_every_eval': 1, 'stall_timeout_s': 10.0,
+    'sim_node': 'curla_sim', 'agent_node': 'curla_agent', 'settle_s': 1.0,
+    'record_chase': False,
 }
 
 
@@ -70,25 +71,14 @@ class TrainerNode(Node):
             self.declare_parameter(name, default)
         p = {name: self.get_parameter(name).value for name in PARAMS}
         self.p = p
-        curriculum = CurriculumConfig(
-            train_episodes=p['train_episodes'], switch_episode=p['switch_episode'],
-            eval_every=p['eval_every'], traffic=p['traffic'], base_seed=p['seed'],
-            switch_mode=SwitchMode(p['switch_mode']), start_policy=StartPolicy(p['start_policy']),
-            gate_laps=p['gate_laps'],
-        )
-        reward = (RewardConfig.from_dict(json.loads(p['reward_json'])) if p['reward_json']
-                  else RewardConfig())
-        config = TrainerConfig(
-            agent=p['agent'], curriculum=curriculum, reward=reward,
-            rules=EpisodeRules(max_steps=p['max_episode_steps']),
-            checkpoint_every=p['checkpoint_every'], track=p['track'],
-        )
+        config = trainer_config(p)
         length = get_track(p['track']).length
         run_dir = p['run_dir'] or None
         if p['resume']:
             self.core = TrainerCore.resume(config, length, run_dir)
         else:
-            self.core = TrainerCore(config, length, run_dir)
+            self.core = TrainerCore(config, length, run_dir,
+                                    curriculum=evaluation_schedule(p, length))
 
         self._pub_reward = lean_publisher(self, JointState, topics.REWARD)
         self._pub_episode = self.create_publisher(String, topics.EPISODE, LATCHED_QOS)
@@ -130,6 +120,8 @@ class TrainerNode(Node):
             (topics.REWARD, JointState, q), (topics.EPISODE, String, LATCHED_QOS),
             (topics.AGENT_METRICS, JointState, QoSProfile(depth=10)),
         ]
+        if p['record_chase']:
+            graph.append((topics.CHASE_IMAGE, Image, q))
         config = RecordingConfig(camera_every_train=p['camera_every_train'],
                                  camera_every_eval=p['camera_every_eval'])
         return BagRecorder(self, p['bag_dir'], graph, config)
@@ -215,14 +207,7 @@ class TrainerNode(Node):
     def _end_episode(self, record) -> None:
         sim_episode, self._episode_id = self._episode_id, None
         wall = max(time.monotonic() - self._ep_wall, 1e-9)
-        kind = 'eval ' if record.eval else 'train'
-        total = self.core.config.curriculum.train_episodes
-        self.get_logger().info(
-            f'episode {record.episode:>5} [{kind}] train {record.train_episode}/{total} '
-            f'stage {record.stage} laps {record.laps:6.3f} {record.avg_speed_kmh:5.1f} km/h '
-            f'collisions {record.collisions:>3} return {record.episode_return:8.2f} '
-            f'{record.termination.value:<9} '
-            f'{record.steps + 1} steps {(record.steps + 1) / wall:5.1f} steps/s')
+        self.get_logger().info(progress_line(record, self.core.curriculum, record.steps + 1, wall))
         self._pub_episode.publish(String(data=self.core.summary(record, sim_episode)))
         if self.core.checkpoint_due and self.core.run_dir is not None:
             self._set_phase(Phase.CHECKPOINTING)
