@@ -5,8 +5,14 @@ import pytest
 import torch
 
 from curla_agent.errors import CheckpointError, ConfigError, CurlaAgentError
-from curla_agent.ppo import PPOConfig, PPOLearner, clipped_surrogate, normalize_advantages
-from curla_agent.ppo.update import LOSS_TERMS, ppo_loss_grads
+from curla_agent.ppo import (
+    PPOConfig,
+    PPOLearner,
+    clipped_surrogate,
+    normalize_advantages,
+    ppo_loss,
+)
+from curla_agent.ppo.update import LOSS_TERMS
 
 torch.set_num_threads(1)
 
@@ -27,14 +33,43 @@ def fill(learner, seed=1, n=None):
 
 @pytest.mark.unit
 def test_clipped_surrogate_hand_cases():
-    ratio = np.array([1.5, 0.5, 1.0, 1.1, 0.5, 1.5], np.float32)
-    adv = np.array([1.0, 1.0, -1.0, -1.0, -1.0, -1.0], np.float32)
+    ratio = torch.tensor([1.5, 0.5, 1.0, 1.1, 0.5, 1.5], requires_grad=True)
+    adv = torch.tensor([1.0, 1.0, -1.0, -1.0, -1.0, -1.0])
     # per sample -A*r: [-1.5, -0.5, 1.0, 1.1, 0.5, 1.5]; -A*clip(r): [-1.2, -0.8, 1.0, 1.1,
     # 0.8, 1.2]; max: [-1.2, -0.5, 1.0, 1.1, 0.8, 1.5] -> mean 2.7 / 6
-    loss, d_ratio = clipped_surrogate(ratio, adv, 0.2)
-    assert loss == pytest.approx(0.45)
+    loss = clipped_surrogate(ratio, adv, 0.2)
+    assert float(loss.detach()) == pytest.approx(0.45)
+    loss.backward()
     # clipped where the objective would gain (1.5 with A>0; 0.5 with A<0): no gradient
-    np.testing.assert_allclose(d_ratio, [0, -1 / 6, 1 / 6, 1 / 6, 0, 1 / 6], atol=1e-7)
+    np.testing.assert_allclose(ratio.grad, [0, -1 / 6, 1 / 6, 1 / 6, 0, 1 / 6], atol=1e-7)
+
+
+@pytest.mark.unit
+def test_ppo_loss_hand_case_at_the_mean():
+    """Actions at the mean, old log-probs equal to the new: every term by hand."""
+    cfg = dataclasses.replace(TINY, value_coef=0.5, entropy_coef=0.1)
+    model = PPOLearner(cfg).model
+    obs = torch.randn(4, cfg.obs_dim, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        actions = model.mean(obs)
+        value = model.value(obs)
+    log_std = model.log_std.detach()
+    # z = 0: log pi = -sum(log sigma) - 2 * log(2 pi) / 2 for 2 actions
+    old = torch.full((4,), float(-log_std.sum() - np.log(2 * np.pi)))
+    adv = torch.tensor([1.0, -2.0, 0.5, 0.5])
+    returns = value + torch.tensor([1.0, -1.0, 2.0, 0.0])
+    loss, terms = ppo_loss(model, obs, actions, old, adv, returns, cfg)
+    entropy = float(2 * 0.5 * np.log(2 * np.pi * np.e) + log_std.sum())
+    assert float(terms['policy_loss']) == pytest.approx(0.0, abs=1e-6)  # -mean(A) = 0
+    assert float(terms['value_loss']) == pytest.approx(1.5, rel=1e-6)  # (1 + 1 + 4 + 0) / 4
+    assert float(terms['entropy']) == pytest.approx(entropy, rel=1e-6)
+    assert float(terms['approx_kl']) == pytest.approx(0.0, abs=1e-6)
+    assert float(terms['clip_fraction']) == 0.0
+    assert float(loss) == pytest.approx(0.5 * 1.5 - 0.1 * entropy, rel=1e-5)
+    # d loss / d log sigma_j at z = 0: sum_i g_i (z^2 - 1) - c_e with g_i = A_i / 4:
+    # mean(A) - c_e = -0.1
+    loss.backward()
+    np.testing.assert_allclose(model.log_std.grad, [-0.1, -0.1], atol=1e-6)
 
 
 @pytest.mark.unit
@@ -66,35 +101,27 @@ def autograd_loss(head, value, log_std, actions, old_log_probs, adv, returns, co
 
 @pytest.mark.unit
 @pytest.mark.parametrize('distribution', ['clipped', 'squashed'])
-def test_loss_gradients_match_autograd(distribution):
-    config = dataclasses.replace(PPOConfig(), action_distribution=distribution, value_coef=0.7,
-                                 entropy_coef=0.05)
-    rng = np.random.default_rng(3)
-    batch = 64
-    head = rng.normal(0, 1, (batch, 2))
-    log_std = np.log([0.5, 0.3])
-    actions = rng.normal(0, 0.6, (batch, 2))
-    adv = rng.normal(0, 1, batch)
-    value, returns = rng.normal(0, 1, batch), rng.normal(0, 1, batch)
-    # old log-probs near the new ones, so that ratios fall inside and on both sides of the
-    # clip range
-    new_log_prob = torch.distributions.Normal(
-        torch.tensor(head) if distribution == 'squashed' else torch.tensor(
-            [-1.0, 0.0]) + (torch.tanh(torch.tensor(head)) + 1) / 2 * torch.tensor([2.0, 1.0]),
-        torch.tensor(np.exp(log_std))).log_prob(torch.tensor(actions)).sum(-1).numpy()
-    old = new_log_prob + rng.normal(0, 0.25, batch)
-    f32 = [np.asarray(x, np.float32) for x in (head, value, log_std, actions, old, adv,
-                                               returns)]
-    got = ppo_loss_grads(*f32, config)
-    t = [torch.tensor(x, dtype=torch.float64, requires_grad=(i in (0, 1, 2)))
-         for i, x in enumerate(f32)]
-    loss, terms = autograd_loss(*t, config)
-    loss.backward()
-    assert 0.2 < got.terms[LOSS_TERMS.index('clip_fraction')] < 0.8
-    np.testing.assert_allclose(got.terms, [float(x.detach()) for x in terms], rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(got.d_head, t[0].grad, rtol=1e-4, atol=1e-7)
-    np.testing.assert_allclose(got.d_value, t[1].grad, rtol=1e-4, atol=1e-7)
-    np.testing.assert_allclose(got.d_log_std, t[2].grad, rtol=1e-4, atol=1e-7)
+def test_loss_matches_the_loss_written_with_the_head(distribution):
+    """ppo_loss against the same loss spelled out from the mean head (the oracle above)."""
+    cfg = dataclasses.replace(TINY, action_distribution=distribution, value_coef=0.7,
+                              entropy_coef=0.05)
+    model = PPOLearner(cfg).model
+    g = torch.Generator().manual_seed(3)
+    obs = torch.randn(64, cfg.obs_dim, generator=g)
+    with torch.no_grad():
+        dist = model.distribution(obs)
+        actions = dist.mean + 0.6 * torch.randn(64, 2, generator=g)
+        old = dist.log_prob(actions).sum(-1) + 0.25 * torch.randn(64, generator=g)
+    adv, returns = torch.randn(64, generator=g), torch.randn(64, generator=g)
+    _, terms = ppo_loss(model, obs, actions, old, adv, returns, cfg)
+    head = model.mean_head(model.pi_body(obs))
+    _, expected = autograd_loss(head, model.value(obs), model.log_std, actions, old, adv,
+                                returns, cfg)
+    # ratios inside and on both sides of the clip range
+    assert 0.2 < float(terms['clip_fraction']) < 0.8
+    got = [float(terms[name]) for name in LOSS_TERMS]
+    np.testing.assert_allclose(got, [float(x.detach()) for x in expected], rtol=1e-5,
+                               atol=1e-6)
 
 
 def autograd_update(learner, optimizer, last_obs):
@@ -329,23 +356,22 @@ def test_squashed_policy_maps_samples_through_tanh_and_acts_with_tanh_of_mu():
 
 
 @pytest.mark.unit
-def test_checkpoint_with_per_parameter_adam_state_loads_into_the_flat_layout(tmp_path):
+def test_checkpoint_with_one_flat_adam_state_loads_per_parameter(tmp_path):
     a = PPOLearner(TINY)
     a.update(fill(a))
     state = a.state_dict()
-    # the layout before the flat parameter: one Adam entry per parameter, in order
-    flat = state['optimizer']['state'][0]
-    sizes = [p.numel() for p in a.model.parameters()]
-    old_state = {}
-    for i, (avg, avg_sq) in enumerate(zip(flat['exp_avg'].split(sizes),
-                                          flat['exp_avg_sq'].split(sizes), strict=True)):
-        old_state[i] = {'step': flat['step'].clone(), 'exp_avg': avg.clone(),
-                        'exp_avg_sq': avg_sq.clone()}
-    group = {**state['optimizer']['param_groups'][0], 'params': list(range(len(sizes)))}
-    state['optimizer'] = {'state': old_state, 'param_groups': [group]}
+    per_param = state['optimizer']['state']
+    # the layout of the hand-written update: one flat parameter, one Adam entry
+    flat = {'step': per_param[0]['step'].clone()}
+    for key in ('exp_avg', 'exp_avg_sq'):
+        flat[key] = torch.cat([per_param[i][key].reshape(-1) for i in sorted(per_param)])
+    group = {**state['optimizer']['param_groups'][0], 'params': [0]}
+    state['optimizer'] = {'state': {0: flat}, 'param_groups': [group]}
     torch.save(state, tmp_path / 'old.pt')
     b = PPOLearner(dataclasses.replace(TINY, seed=5))
     b.load(tmp_path / 'old.pt')
-    for key in ('exp_avg', 'exp_avg_sq', 'step'):
-        assert torch.equal(b.optimizer.state_dict()['state'][0][key], flat[key]), key
+    loaded = b.optimizer.state_dict()['state']
+    for i in per_param:
+        for key in ('exp_avg', 'exp_avg_sq', 'step'):
+            assert torch.equal(loaded[i][key], per_param[i][key]), (i, key)
     assert a.update(fill(a, seed=3)) == b.update(fill(b, seed=3))

@@ -5,10 +5,16 @@ from curla_agent.ppo.checkpoint import load_checkpoint, save_checkpoint
 from curla_agent.ppo.config import PPOConfig
 from curla_agent.ppo.learner import Act, PPOLearner, explained_variance
 from curla_agent.ppo.policy import ActorCritic
-from curla_agent.ppo.update import Rollout, clipped_surrogate, normalize_advantages, ppo_update
+from curla_agent.ppo.update import (
+    Rollout,
+    clipped_surrogate,
+    normalize_advantages,
+    ppo_loss,
+    ppo_update,
+)
 
 __all__ = [
     'Act', 'ActorCritic', 'PPOConfig', 'PPOLearner', 'Rollout', 'RolloutBuffer',
     'clipped_surrogate', 'compute_gae', 'explained_variance', 'load_checkpoint',
-    'normalize_advantages', 'ppo_update', 'save_checkpoint',
+    'normalize_advantages', 'ppo_loss', 'ppo_update', 'save_checkpoint',
 ]

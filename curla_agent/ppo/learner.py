@@ -11,7 +11,7 @@ from curla_agent.errors import CheckpointError, CurlaAgentError
 from curla_agent.ppo.buffer import RolloutBuffer, compute_gae
 from curla_agent.ppo.checkpoint import load_checkpoint, save_checkpoint
 from curla_agent.ppo.config import PPOConfig
-from curla_agent.ppo.policy import HALF_LOG_2PI, ActorCritic, flatten_parameters
+from curla_agent.ppo.policy import HALF_LOG_2PI, ActorCritic
 from curla_agent.ppo.update import Rollout, ppo_update
 
 # Config fields a checkpoint must agree on to be loaded: the tensor shapes, and what the
@@ -63,10 +63,7 @@ class PPOLearner:
         self.config = (config or PPOConfig()).validate()
         self.generator = torch.Generator().manual_seed(self.config.seed)
         self.model = ActorCritic(self.config, self.generator)
-        # One fused Adam over all parameters as one flat tensor: the fastest update on this
-        # CPU (bench: curla agent bench). The module's parameters are views of it.
-        self.flat_parameters = flatten_parameters(self.model)
-        self.optimizer = torch.optim.Adam([self.flat_parameters], lr=self.config.lr, fused=True)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.config.lr, fused=True)
         self.buffer = RolloutBuffer(
             self.config.horizon, self.config.obs_dim, self.config.action_dim
         )
@@ -152,10 +149,10 @@ class PPOLearner:
         )
         rollout = Rollout(
             obs=torch.from_numpy(buf.obs[:n].copy()),
-            actions=buf.actions[:n].copy(),
-            log_probs=buf.log_probs[:n].copy(),
-            advantages=advantages.astype(np.float32),
-            returns=returns.astype(np.float32),
+            actions=torch.from_numpy(buf.actions[:n].copy()),
+            log_probs=torch.from_numpy(buf.log_probs[:n].copy()),
+            advantages=torch.from_numpy(advantages.astype(np.float32)),
+            returns=torch.from_numpy(returns.astype(np.float32)),
         )
         metrics = ppo_update(self.model, self.optimizer, rollout, self.config, self.generator)
         self.n_updates += 1
@@ -201,7 +198,8 @@ class PPOLearner:
                 + ', '.join(f'{k}={v[0]} vs {v[1]}' for k, v in wrong.items())
             )
         self.model.load_state_dict(state['model'])
-        self.optimizer.load_state_dict(flat_optimizer_state(state['optimizer']))
+        self.optimizer.load_state_dict(
+            per_parameter_optimizer_state(state['optimizer'], list(self.model.parameters())))
         self.generator.set_state(state['generator'])
         self.n_updates = int(state['n_updates'])
         self.n_transitions = int(state['n_transitions'])
@@ -225,20 +223,23 @@ def tuple_if_list(value):
     return tuple(value) if isinstance(value, list | tuple) else value
 
 
-def flat_optimizer_state(state: dict) -> dict:
-    """Adam's state for the one flat parameter, from either checkpoint layout.
+def per_parameter_optimizer_state(state: dict, params: list[torch.Tensor]) -> dict:
+    """Adam's state with one entry per parameter, from either checkpoint layout.
 
-    Checkpoints from before the flat layout hold one state entry per parameter, in
-    `parameters()` order; their moments are concatenated in that order.
+    Checkpoints of the hand-written update (December 2026) hold one flat parameter: its
+    moments are split back in `parameters()` order.
     """
     groups = state['param_groups']
-    if len(groups) != 1 or len(groups[0]['params']) == 1:
+    if len(groups) != 1 or len(groups[0]['params']) != 1 or len(params) == 1:
         return state
-    per_param = [state['state'][i] for i in groups[0]['params'] if i in state['state']]
-    flat = {}
-    if per_param:
-        flat[0] = {'step': per_param[0]['step']}
-        for key in ('exp_avg', 'exp_avg_sq'):
-            flat[0][key] = torch.cat([entry[key].reshape(-1) for entry in per_param])
-    return {'state': flat, 'param_groups': [{**groups[0], 'params': [0]}]}
-
+    flat = state['state'].get(groups[0]['params'][0])
+    per_param = {}
+    if flat is not None:
+        sizes = [p.numel() for p in params]
+        moments = {key: flat[key].split(sizes) for key in ('exp_avg', 'exp_avg_sq')}
+        for i, p in enumerate(params):
+            per_param[i] = {'step': flat['step'].clone(),
+                            **{key: moments[key][i].reshape(p.shape).clone()
+                               for key in moments}}
+    return {'state': per_param,
+            'param_groups': [{**groups[0], 'params': list(range(len(params)))}]}
