@@ -6,6 +6,7 @@ resolved file is written to runs/NAME/params.yaml and every node starts with
 `--params-file` on it, so a run's parameters are on disk next to its results.
 """
 
+import contextlib
 import copy
 import os
 import sys
@@ -135,12 +136,144 @@ def progress_filter(line: str) -> bool:
     return 'episode' in line or 'run finished' in line or 'ERROR' in line or 'WARN' in line
 
 
-def run_graph(params: dict, run_dir: Path, poll: float = 0.5, echo=progress_filter,
-              pin: bool = True) -> int:
-    """Start the nodes, wait for the trainer to finish (or a node to die, or Ctrl-C).
+class Stop(Exception):
+    """A stop signal (SIGTERM, SIGHUP) arrived: stop the graph as Ctrl-C does."""
 
+    def __init__(self, signum: int):
+        super().__init__(f'signal {signum}')
+        self.signum = signum
+
+
+STOP_SIGNALS = ('SIGTERM', 'SIGHUP')
+
+
+def _raise_stop(signum, _frame):
+    raise Stop(signum)
+
+
+@contextlib.contextmanager
+def stop_signals():
+    """SIGTERM and SIGHUP raise `Stop` in the main thread while inside (SIGINT: Ctrl-C)."""
+    import signal
+
+    previous = {}
+    for name in STOP_SIGNALS:
+        sig = getattr(signal, name)
+        previous[sig] = signal.signal(sig, _raise_stop)
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+@contextlib.contextmanager
+def private_domain():
+    """A ROS_DOMAIN_ID for one run: the user's when set, else one no other run holds.
+
+    `domain_coordinator` (what ROS's own test tooling uses) reserves an id in 1-100 by
+    binding a local port for as long as the run lasts, so two runs started side by side
+    on this machine never share a domain.
+    """
+    explicit = os.environ.get('ROS_DOMAIN_ID')
+    if explicit:
+        yield explicit, True
+        return
+    from domain_coordinator import domain_id
+
+    with domain_id() as domain:
+        yield str(domain), False
+
+
+def graph_nodes(domain: str, wait_s: float = 1.5) -> list[str]:
+    """Names of the nodes visible on `domain` after `wait_s` of discovery (a probe process)."""
+    import subprocess
+
+    from curla_sim.ros.common import python_module_command
+
+    argv = python_module_command('curla_sim.ros.probe') + [str(wait_s)]
+    env = {**os.environ, 'ROS_DOMAIN_ID': domain,
+           'ROS_AUTOMATIC_DISCOVERY_RANGE': os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE',
+                                                           'LOCALHOST')}
+    out = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=60)
+    return [line.strip() for line in out.stdout.splitlines() if line.strip()]
+
+
+def check_graph_free(domain: str) -> None:
+    """Refuse to start where a CuRLA graph with the same node names already runs."""
+    taken = sorted(set(graph_nodes(domain)) & {name for name, _ in NODES})
+    if taken:
+        raise ConfigError(
+            f'ROS domain {domain} already has nodes named {", ".join(taken)} (another run?); '
+            'unset ROS_DOMAIN_ID to get a private domain, or choose another one')
+
+
+def restart_params(params: dict) -> dict:
+    """The parameters that continue a run from its last checkpoint after a node died."""
+    params = copy.deepcopy(params)
+    trainer = node_params(params, 'curla_trainer')
+    trainer.update(resume=True, bag_continue=bool(trainer.get('bag_dir')))
+    node_params(params, 'curla_agent')['load_on_start'] = True
+    return params
+
+
+def run_graph(params: dict, run_dir: Path, poll: float = 0.5, echo=progress_filter,
+              pin: bool = True, max_restarts: int = 3) -> int:
+    """Start the nodes and wait for the trainer to finish; survive dying nodes and signals.
+
+    A node that dies is noticed within `poll` s; the graph is then stopped and started
+    again from the last checkpoint (`--resume` semantics: metrics.csv rows after it are
+    dropped and redone, the bag goes on in a new file), at most `max_restarts` times.
+    SIGINT, SIGTERM and SIGHUP stop every node (SIGINT, SIGTERM, SIGKILL) and return
+    128 + the signal. The run gets a private ROS domain unless ROS_DOMAIN_ID is set.
     `pin` gives the nodes CPU affinities from `cpu_plan`.
     """
+    import signal
+
+    restarts: list[dict] = []
+    try:
+        with stop_signals(), private_domain() as (domain, explicit):
+            if explicit:
+                check_graph_free(domain)
+            while True:
+                died = _run_once(params, run_dir, domain, poll, echo, pin)
+                if died is None:
+                    return 0
+                if isinstance(died, int):
+                    return died
+                restarts.append(died)
+                _write_restarts(run_dir, restarts)
+                checkpoint = (run_dir / 'trainer_state.json').exists()
+                lines = '\n  '.join(died['last_lines'])
+                print(f'curla train: node {died["node"]} exited ({died["code"]}); last lines '
+                      f'of {died["log"]}:\n  {lines}', file=sys.stderr)
+                if len(restarts) > max_restarts or not checkpoint:
+                    why = ('no checkpoint to restart from yet' if not checkpoint
+                           else f'it died {len(restarts)} times (at most {max_restarts} '
+                                'restarts)')
+                    print(f'curla train: giving up: {why}', file=sys.stderr)
+                    return 1
+                print(f'curla train: restart {len(restarts)} of at most {max_restarts}, from '
+                      'the last checkpoint', file=sys.stderr)
+                params = restart_params(params)
+    except KeyboardInterrupt:
+        print('curla train: interrupted; the nodes are stopped', file=sys.stderr)
+        return 128 + signal.SIGINT
+    except Stop as stop:
+        print(f'curla train: {signal.Signals(stop.signum).name}; the nodes are stopped',
+              file=sys.stderr)
+        return 128 + stop.signum
+
+
+def _write_restarts(run_dir: Path, restarts: list[dict]) -> None:
+    import json
+
+    (run_dir / 'restarts.json').write_text(json.dumps(restarts, indent=2) + '\n')
+
+
+def _run_once(params: dict, run_dir: Path, domain: str, poll: float, echo,
+              pin: bool) -> int | dict | None:
+    """One start of the graph: None when the run finished, an exit code, or a dead node."""
     from curla_sim.ros.procs import NodeProcess, stop_all
 
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -148,7 +281,8 @@ def run_graph(params: dict, run_dir: Path, poll: float = 0.5, echo=progress_filt
     logs.mkdir(exist_ok=True)
     params_file = write_params(params, run_dir)
     env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': os.environ.get(
-        'ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST'), 'PYTHONUNBUFFERED': '1'}
+        'ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST'), 'PYTHONUNBUFFERED': '1',
+        'ROS_DOMAIN_ID': domain}
     plan = cpu_plan([node for node, _ in NODES]) if pin else {}
     procs = []
     try:
@@ -157,20 +291,16 @@ def run_graph(params: dict, run_dir: Path, poll: float = 0.5, echo=progress_filt
                 node, node_argv(module, node, params_file), str(logs / f'{node}.log'), env,
                 echo=echo if node == 'curla_trainer' else None, cpus=plan.get(node)))
         trainer = procs[-1]
-        while trainer.alive():
-            for proc in procs[:-1]:
-                if not proc.alive():
-                    print(f'curla train: node {proc.name} exited ({proc.proc.returncode}); '
-                          f'see {proc.log_path}', file=sys.stderr)
-                    return 1
+        while True:
+            dead = [p for p in procs if not p.alive()]
+            if dead:
+                break
             time.sleep(poll)
-        code = trainer.proc.returncode
-        if code != 0:
-            print(f'curla train: the trainer exited with {code}; see {trainer.log_path}',
-                  file=sys.stderr)
-        return code
-    except KeyboardInterrupt:
-        print('curla train: interrupted; stopping the nodes', file=sys.stderr)
-        return 130
+        if dead == [trainer] and trainer.proc.returncode == 0:
+            return None
+        proc = dead[0]
+        code = proc.proc.returncode
+        return {'node': proc.name, 'code': code, 'log': proc.log_path,
+                'time': time.time(), 'last_lines': proc.last_lines()}
     finally:
         stop_all(procs)

@@ -116,6 +116,7 @@ def run_node(node_factory, args=None, finished=None) -> None:
 
     With `finished(node) -> bool`, spinning stops once it holds (a node with an end).
     """
+    exit_with_launcher()
     rclpy.init(args=args)
     node = None
     try:
@@ -132,6 +133,29 @@ def run_node(node_factory, args=None, finished=None) -> None:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def exit_with_launcher() -> None:
+    """When started by a launcher (`procs.PARENT_PID_ENV`), get SIGTERM when it dies.
+
+    PR_SET_PDEATHSIG makes the kernel signal this process when its parent exits, however
+    it exits (SIGKILL included); SIGTERM then shuts the node down cleanly (rclpy's signal
+    handler), closing its files. If the launcher died before this ran, exit now.
+    """
+    import ctypes
+    import os
+    import signal
+    import sys
+
+    from curla_sim.ros.procs import PARENT_PID_ENV
+
+    parent = os.environ.get(PARENT_PID_ENV)
+    if not parent or not sys.platform.startswith('linux'):
+        return
+    pr_set_pdeathsig = 1
+    ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
+    if os.getppid() != int(parent):
+        sys.exit(f'the launcher (pid {parent}) is gone; not starting')
 
 
 def spin_until(executor, condition, timeout: float) -> bool:

@@ -1,4 +1,9 @@
-"""Start and stop node processes (our stand-in for `ros2 launch`, which PyPI lacks)."""
+"""Start and stop node processes (our stand-in for `ros2 launch`, which PyPI lacks).
+
+Every node started here gets its launcher's pid in `PARENT_PID_ENV`; `run_node` asks the
+kernel to send it SIGTERM when that process dies (PR_SET_PDEATHSIG), so a launcher killed
+with SIGKILL leaves no node behind.
+"""
 
 import os
 import signal
@@ -7,6 +12,8 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Collection, Sequence
+
+PARENT_PID_ENV = 'CURLA_PARENT_PID'
 
 
 class NodeProcess:
@@ -25,7 +32,8 @@ class NodeProcess:
         self._log = open(log_path, 'ab') if log_path else subprocess.DEVNULL
         self.proc = subprocess.Popen(
             self.argv, stdout=subprocess.PIPE if echo else self._log,
-            stderr=subprocess.STDOUT, env={**os.environ, **(env or {})},
+            stderr=subprocess.STDOUT,
+            env={**os.environ, **(env or {}), PARENT_PID_ENV: str(os.getpid())},
             start_new_session=True,
         )
         if cpus:
@@ -50,26 +58,50 @@ class NodeProcess:
         """True while the process runs."""
         return self.proc.poll() is None
 
-    def stop(self, timeout: float = 5.0) -> int:
-        """Ask the node to shut down, escalating until it has; returns the exit code."""
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-            if not self.alive():
-                break
+    def signal(self, sig: int) -> None:
+        """Send `sig` to the node's process group (nothing when it has exited)."""
+        if self.alive():
             try:
                 os.killpg(self.proc.pid, sig)
             except ProcessLookupError:
-                break
-            deadline = time.monotonic() + timeout
-            while self.alive() and time.monotonic() < deadline:
-                time.sleep(0.05)
+                pass
+
+    def stop(self, timeout: float = 5.0) -> int:
+        """Ask the node to shut down, escalating until it has; returns the exit code."""
+        return stop_all([self], timeout)[self.name]
+
+    def close(self) -> int:
+        """Wait for the exited process; finish its log. Returns the exit code."""
         code = self.proc.wait()
         if self._echo_thread is not None:
             self._echo_thread.join(timeout=2.0)
-        if self._log is not subprocess.DEVNULL:
+        if self._log is not subprocess.DEVNULL and not self._log.closed:
             self._log.close()
         return code
 
+    def last_lines(self, n: int = 10) -> list[str]:
+        """The last `n` lines of the node's log (for a report on why it died)."""
+        if not self.log_path or not os.path.exists(self.log_path):
+            return []
+        with open(self.log_path, 'rb') as f:
+            f.seek(max(0, os.path.getsize(self.log_path) - 16384))
+            lines = f.read().decode(errors='replace').splitlines()
+        return lines[-n:]
 
-def stop_all(procs: Sequence[NodeProcess]) -> dict[str, int]:
-    """Stop every process (last started first); returns their exit codes by name."""
-    return {p.name: p.stop() for p in reversed(list(procs))}
+
+def stop_all(procs: Sequence[NodeProcess], timeout: float = 4.0) -> dict[str, int]:
+    """Stop every process at once: SIGINT, then SIGTERM, then SIGKILL, `timeout` s apart.
+
+    All nodes get each signal together (the trainer first: it closes the bag), so the whole
+    graph is down within about 2 * timeout s, however many nodes there are.
+    """
+    procs = list(reversed(list(procs)))
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        for p in procs:
+            p.signal(sig)
+        deadline = time.monotonic() + timeout
+        while any(p.alive() for p in procs) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if not any(p.alive() for p in procs):
+            break
+    return {p.name: p.close() for p in procs}

@@ -26,6 +26,8 @@ class Step:
     stamp_ns: int
     status: dict[str, float]
     reward: dict[str, float]
+    run: int = 0
+    """Which start of the graph recorded it (0, then 1 after a restart, ...)."""
 
 
 @dataclass
@@ -46,27 +48,36 @@ class EpisodeAnalysis:
 
 def read_steps(reader: BagReader) -> tuple[list[Step], dict[int, dict]]:
     """Join status and reward on header.stamp (receive order); also the episode summaries."""
-    statuses: dict[int, dict] = {}
-    rewards: dict[int, dict] = {}
-    order: list[int] = []
+    statuses: dict[tuple[int, int], dict] = {}
+    rewards: dict[tuple[int, int], dict] = {}
+    order: list[tuple[int, int]] = []
     summaries: dict[int, dict] = {}
+    run, last_status = 0, -1
     wanted = (topics.STATUS, topics.REWARD, topics.EPISODE)
     for msg, decoded in reader.scan(decode=(topics.EPISODE,), topics=wanted):
         if msg.topic == topics.EPISODE:
             parsed = episode_summary(getattr(decoded, 'data', None))
             if parsed is not None:
-                summaries[parsed[0]] = parsed[1]
+                summaries[(run, parsed[0])] = parsed[1]
             continue
         try:
             stamp, values = joint_state_values(msg.data)
         except (struct.error, UnicodeDecodeError, IndexError) as exc:
             raise BagError(f'{reader.path}: a {msg.topic} message is not a JointState '
                            f'record ({exc})') from None
+        if msg.topic == topics.STATUS:
+            # Sim time only goes back when a new sim process started (a graph restarted
+            # after a node died): its stamps start again, so they join within their run.
+            if stamp < last_status:
+                run += 1
+            last_status = stamp
+        key = (run, stamp)
         table = statuses if msg.topic == topics.STATUS else rewards
-        if stamp not in statuses and stamp not in rewards:
-            order.append(stamp)
-        table[stamp] = values
-    steps = [Step(s, statuses[s], rewards[s]) for s in order if s in statuses and s in rewards]
+        if key not in statuses and key not in rewards:
+            order.append(key)
+        table[key] = values
+    steps = [Step(k[1], statuses[k], rewards[k], k[0]) for k in order
+             if k in statuses and k in rewards]
     return steps, summaries
 
 
@@ -85,7 +96,7 @@ def split_episodes(steps: Iterable[Step]) -> list[tuple[int, list[Step]]]:
     groups: list[tuple[int, list[Step]]] = []
     for step in steps:
         index = int(step.reward.get('episode', step.status.get('episode', 0)))
-        if not groups or groups[-1][0] != index:
+        if not groups or groups[-1][0] != index or groups[-1][1][-1].run != step.run:
             groups.append((index, []))
         groups[-1][1].append(step)
     return groups
@@ -94,16 +105,18 @@ def split_episodes(steps: Iterable[Step]) -> list[tuple[int, list[Step]]]:
 def analyze_steps(steps: Iterable[Step], summaries: Mapping[int, dict] | None = None,
                   rules: EpisodeRules | None = None) -> list[EpisodeAnalysis]:
     """Feed each episode's states to a fresh tracker, as the trainer did; one record each."""
-    summaries = summaries or {}
+    # keyed by (run, sim episode); plain sim-episode keys count as run 0
+    summaries = {k if isinstance(k, tuple) else (0, k): v for k, v in (summaries or {}).items()}
     tracker = EpisodeTracker(rules)
     out = []
     groups = split_episodes(steps)
     for position, (index, group) in enumerate(groups):
-        if summaries and index not in summaries and position < len(groups) - 1:
+        key = (group[0].run, index)
+        if summaries and key not in summaries and position < len(groups) - 1:
             # The trainer moved on without a record: it restarted this episode (its step 0
             # went unanswered), so no metrics row exists for it either.
             continue
-        summary = dict(summaries.get(index, {}))
+        summary = dict(summaries.get(key, {}))
         # The trainer's summary carries the episode rules it ran with (e.g. a step cap).
         tracker.rules = rules or EpisodeRules(**summary.get('rules', {}))
         # ... and the step budget left when it started (a training run with --total-steps).
@@ -125,7 +138,10 @@ def analyze_steps(steps: Iterable[Step], summaries: Mapping[int, dict] | None = 
         evaluation = bool(group[0].status.get('eval', 0.0))
         record = tracker.record(**_context(summary, index, evaluation))
         out.append(EpisodeAnalysis(record, used, complete, done_matches, summary))
-    return out
+    # After a restart from a checkpoint the graph redoes the episodes since it (a later
+    # file of the same bag): the last run of an episode is the one metrics.csv kept.
+    last = {a.record.episode: i for i, a in enumerate(out)}
+    return [a for i, a in enumerate(out) if last[a.record.episode] == i]
 
 
 def analyze_bag(path, rules: EpisodeRules | None = None) -> tuple[list[EpisodeAnalysis],

@@ -108,17 +108,21 @@ class BagWriter:
     """Wall seconds between chunk flushes + metadata.yaml refreshes (0 = only at close)."""
     share_dirs: tuple = ()
     """Where `.msg` files are looked up (default: the interpreter's `share/`)."""
+    continue_bag: bool = False
+    """Add a new file to an existing bag directory (a graph restarted after a node died):
+    metadata.yaml then lists the earlier files and their counts first."""
     _topics: dict = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self):
         self.directory = Path(self.directory)
-        if self.directory.exists() and any(self.directory.iterdir()):
+        self._earlier = self._earlier_files()
+        if not self._earlier and self.directory.exists() and any(self.directory.iterdir()):
             raise BagWriteError(
                 f'bag directory {self.directory} exists and is not empty; '
                 'choose a new directory'
             )
         self.directory.mkdir(parents=True, exist_ok=True)
-        self.file_name = f'{self.directory.name}_0.mcap'
+        self.file_name = f'{self.directory.name}_{len(self._earlier)}.mcap'
         self._file = open(self.directory / self.file_name, 'wb')  # noqa: SIM115
         compression = {
             Compression.ZSTD: CompressionType.ZSTD,
@@ -133,6 +137,18 @@ class BagWriter:
         self._last_flush = time.monotonic()
         self._closed = False
         self.write_metadata()
+
+    def _earlier_files(self) -> list[dict]:
+        """With continue_bag, the `files` entries of the bag already in the directory."""
+        meta = self.directory / 'metadata.yaml'
+        if not (self.continue_bag and meta.is_file()):
+            return []
+        info = yaml.safe_load(meta.read_text()).get('rosbag2_bagfile_information', {})
+        files = list(info.get('files') or [])
+        counts = {e['topic_metadata']['name']: int(e.get('message_count', 0))
+                  for e in info.get('topics_with_message_count', [])}
+        self._earlier_counts = counts
+        return files
 
     @property
     def path(self) -> Path:
@@ -222,12 +238,20 @@ class BagWriter:
         start = self._first_ns or 0
         duration = (self._last_ns - self._first_ns) if self._first_ns is not None else 0
         count = self.message_count
+        this_file = {
+            'path': self.file_name,
+            'starting_time': {'nanoseconds_since_epoch': start},
+            'duration': {'nanoseconds': duration},
+            'message_count': count,
+        }
+        files = [*self._earlier, this_file]
+        earlier_counts = getattr(self, '_earlier_counts', {})
         info = {
             'version': METADATA_VERSION,
             'storage_identifier': 'mcap',
             'duration': {'nanoseconds': duration},
             'starting_time': {'nanoseconds_since_epoch': start},
-            'message_count': count,
+            'message_count': sum(int(f['message_count']) for f in files),
             'topics_with_message_count': [
                 {
                     'topic_metadata': {
@@ -237,21 +261,14 @@ class BagWriter:
                         'offered_qos_profiles': [q.as_metadata() for q in t.qos],
                         'type_description_hash': t.type_hash,
                     },
-                    'message_count': t.count,
+                    'message_count': t.count + earlier_counts.get(t.name, 0),
                 }
                 for t in self._topics.values()
             ],
             'compression_format': '',
             'compression_mode': '',
-            'relative_file_paths': [self.file_name],
-            'files': [
-                {
-                    'path': self.file_name,
-                    'starting_time': {'nanoseconds_since_epoch': start},
-                    'duration': {'nanoseconds': duration},
-                    'message_count': count,
-                }
-            ],
+            'relative_file_paths': [f['path'] for f in files],
+            'files': files,
             'custom_data': None,
             'ros_distro': ROS_DISTRO,
         }

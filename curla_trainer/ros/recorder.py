@@ -58,11 +58,11 @@ class BagRecorder:
     """Queue depth of the recorder's subscriptions (metadata keeps the topic's own QoS)."""
 
     def __init__(self, node: Node, directory, topics: Sequence[tuple[str, type, QoSProfile]],
-                 config: RecordingConfig | None = None):
+                 config: RecordingConfig | None = None, continue_bag: bool = False):
         self.node = node
         self.config = config = config or RecordingConfig()
         self.writer = BagWriter(directory, chunk_size=config.chunk_size,
-                                flush_every_s=config.flush_every_s)
+                                flush_every_s=config.flush_every_s, continue_bag=continue_bag)
         self.evaluation = False
         self.latest_stamp_ns = 0
         self._frames: dict[str, int] = {}

@@ -48,7 +48,7 @@ PARAMS = {
     **TRAINER_PARAMS, 'run_dir': '', 'bag_dir': '', 'resume': False,
     'camera_every_train': 10, 'camera_every_eval': 1, 'stall_timeout_s': 10.0,
     'sim_node': 'curla_sim', 'agent_node': 'curla_agent', 'settle_s': 1.0,
-    'record_chase': False,
+    'record_chase': False, 'bag_continue': False,
 }
 
 
@@ -124,7 +124,7 @@ class TrainerNode(Node):
             graph.append((topics.CHASE_IMAGE, Image, q))
         config = RecordingConfig(camera_every_train=p['camera_every_train'],
                                  camera_every_eval=p['camera_every_eval'])
-        return BagRecorder(self, p['bag_dir'], graph, config)
+        return BagRecorder(self, p['bag_dir'], graph, config, continue_bag=p['bag_continue'])
 
     # --- episode loop ----------------------------------------------------------------
     def _set_phase(self, phase: Phase) -> None:
@@ -280,8 +280,19 @@ class TrainerNode(Node):
 
 
 def main(args=None) -> None:
-    """Run until the curriculum is finished (exit 0) or Ctrl-C."""
-    run_node(TrainerNode, args, finished=lambda node: node.phase is Phase.FINISHED)
+    """Run until the curriculum is finished (exit 0); stopped before that, exit 1."""
+    import sys
+
+    done = []
+
+    def finished(node) -> bool:
+        if node.phase is Phase.FINISHED:
+            done.append(True)
+        return bool(done)
+
+    run_node(TrainerNode, args, finished=finished)
+    if not done:
+        sys.exit(1)
 
 
 if __name__ == '__main__':
