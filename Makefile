@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PIP_FLAGS ?= --quiet --disable-pip-version-check --no-warn-script-location
 
-.PHONY: run test lint install bench clean
+.PHONY: run test lint install clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -15,8 +15,14 @@ $(VENV)/.installed: pyproject.toml
 
 install: $(VENV)/.installed
 
+STAMP := $(shell date +%Y%m%d-%H%M%S)
+
+# The quick curriculum, then the shipped agent driving one evaluation lap through the
+# graph (bag and chase-view GIF under runs/drive-$(STAMP)/ and bags/drive-$(STAMP)/).
 run: install
-	$(VENV)/bin/curla train --preset quick --run quick-$$(date +%Y%m%d-%H%M%S)
+	$(VENV)/bin/curla train --preset quick --run quick-$(STAMP)
+	$(VENV)/bin/curla drive --agent pretrained --laps 1 --gif --out runs/drive-$(STAMP) \
+		--bag bags/drive-$(STAMP)
 
 test: install
 	$(PY) -m ruff check .

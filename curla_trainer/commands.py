@@ -188,7 +188,8 @@ def _eval(args) -> int:
 
     try:
         source = evaluate.resolve_agent(args.agent, args.checkpoint)
-    except Exception as exc:  # noqa: BLE001 - a bad --agent is a usage error: exit 2
+        evaluate.eval_params(source, args.episodes, args.track, args.traffic, args.action)
+    except Exception as exc:  # noqa: BLE001 - a bad --agent or --track is a usage error: 2
         return _usage_error('eval', exc)
     echo = (lambda line: print(line, file=sys.stderr, flush=True)) if args.json else print
     records = evaluate.evaluate(source, args.episodes, args.track, args.traffic, args.action,
@@ -229,9 +230,11 @@ def _register_drive(subparsers) -> None:
     _agent_arguments(parser, laps=1.0, episodes=1)
     parser.add_argument('--bag', metavar='DIR', help='bag directory (default bags/drive-TIME)')
     parser.add_argument('--no-bag', action='store_true', help='do not record a bag')
-    parser.add_argument('--gif', metavar='FILE', help='write a chase-view clip of episode 0')
-    parser.add_argument('--gif-seconds', type=float, default=12.0,
-                        help='sim seconds of the clip (default 12)')
+    parser.add_argument('--gif', metavar='FILE', nargs='?', const='',
+                        help='write a chase-view clip of episode 0 (default FILE: '
+                             'RUN_DIR/drive.gif)')
+    parser.add_argument('--gif-seconds', type=float, default=20.0,
+                        help='sim seconds of the clip (default 20)')
     parser.add_argument('--out', metavar='DIR', help='run directory (default runs/drive-TIME)')
     parser.add_argument('--no-pin', action='store_true', help='do not pin nodes to CPUs')
     parser.set_defaults(handler=_drive)
@@ -244,6 +247,7 @@ def _drive(args) -> int:
     from pathlib import Path
 
     from curla_trainer import evaluate, launch
+    from curla_trainer.errors import ConfigError
     from curla_trainer.metrics import read_records
 
     try:
@@ -256,14 +260,15 @@ def _drive(args) -> int:
     name = f'drive-{datetime.datetime.now():%Y%m%d-%H%M%S}'
     run_dir = Path(args.out) if args.out else Path('runs') / name
     if (run_dir / 'metrics.csv').exists():
-        return _usage_error('drive', ValueError(f'{run_dir} already holds a run'))
+        return _usage_error('drive', ConfigError(f'{run_dir} already holds a run'))
     bag_dir = None if args.no_bag else Path(args.bag) if args.bag else Path('bags') / name
-    if args.gif and bag_dir is None:
-        return _usage_error('drive', ValueError('--gif needs the bag; drop --no-bag'))
+    gif = None if args.gif is None else Path(args.gif or run_dir / 'drive.gif')
+    if gif and bag_dir is None:
+        return _usage_error('drive', ConfigError('--gif needs the bag; drop --no-bag'))
     trainer = launch.node_params(params, 'curla_trainer')
     trainer.update(run_dir=str(run_dir), bag_dir=str(bag_dir) if bag_dir else '',
-                   camera_every_eval=1, record_chase=bool(args.gif))
-    if args.gif:
+                   camera_every_eval=1, record_chase=bool(gif))
+    if gif:
         launch.node_params(params, 'curla_sim').update(publish_chase=True, chase_width=320,
                                                        chase_height=180)
     echo = (lambda line: print(line, file=sys.stderr, flush=True)) if args.json else print
@@ -277,10 +282,10 @@ def _drive(args) -> int:
     summary = evaluate.summarize(read_records(run_dir / 'metrics.csv'),
                                  **_context(args, source), bag=str(bag_dir) if bag_dir else None)
     evaluate.write_summary(summary, run_dir / 'summary.json')
-    if args.gif:
+    if gif:
         from curla_trainer.bag.export import export_episode
 
-        result = export_episode(bag_dir, 0, args.gif, scale=1, chase_only=True,
+        result = export_episode(bag_dir, 0, gif, scale=1, chase_only=True,
                                 max_seconds=args.gif_seconds, stride=2)
         summary['gif'] = str(result.path)
         echo(f'curla drive: {result.frames} frames at {result.fps:.0f} fps in {result.path}')

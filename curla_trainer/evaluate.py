@@ -89,9 +89,12 @@ def eval_params(source: AgentSource, episodes: int, track: str | None = None,
     """The agent's parameters set up to evaluate it: track, traffic, rules, the policy."""
     if action not in ACTIONS:
         raise ConfigError(f'--action {action!r}: valid: {", ".join(ACTIONS)}')
+    from curla_sim.track import get_track
+
     params = copy.deepcopy(source.params)
     trainer = launch.node_params(params, 'curla_trainer')
     track = track or trainer.get('track', 'highway')
+    get_track(track)  # a bad name or file fails here, before any node starts
     trainer.update(agent=source.agent, track=track, traffic=int(traffic), laps=float(laps),
                    max_episode_steps=int(max_episode_steps), evaluate_episodes=int(episodes),
                    seed=int(seed), resume=False)

@@ -65,6 +65,8 @@ class BagRecorder:
                                 flush_every_s=config.flush_every_s, continue_bag=continue_bag)
         self.evaluation = False
         self.latest_stamp_ns = 0
+        self.received: dict[str, int] = {}
+        """Messages received per topic since the start (recorded or not)."""
         self._frames: dict[str, int] = {}
         self._subscriptions = []
         for topic, msg_type, qos in topics:
@@ -93,6 +95,7 @@ class BagRecorder:
     def record(self, topic: str, data: bytes, stamped: bool) -> None:
         """Write one received message if the recording policy keeps it."""
         receive_ns = time.time_ns()
+        self.received[topic] = self.received.get(topic, 0) + 1
         if stamped:
             self.latest_stamp_ns = leading_stamp_ns(data)
         frame = self._frames.get(topic, 0)
