@@ -1,0 +1,188 @@
+"""Runs that survive: private domains, stop signals, a dead launcher, a dead node."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from curla_sim.ros.procs import NodeProcess, stop_all
+from curla_trainer import launch
+from curla_trainer.errors import ConfigError
+
+
+@pytest.mark.unit
+def test_two_runs_at_once_get_different_domains(monkeypatch):
+    monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
+    with launch.private_domain() as (a, explicit_a), launch.private_domain() as (b, _):
+        assert not explicit_a
+        assert a != b and 1 <= int(a) <= 100 and 1 <= int(b) <= 100
+    monkeypatch.setenv('ROS_DOMAIN_ID', '42')
+    with launch.private_domain() as (c, explicit_c):
+        assert (c, explicit_c) == ('42', True)
+
+
+@pytest.mark.unit
+def test_a_domain_with_curla_nodes_is_refused(monkeypatch):
+    monkeypatch.setattr(launch, 'graph_nodes', lambda domain: ['curla_sim', 'someone_else'])
+    with pytest.raises(ConfigError, match='ROS domain 7 already has nodes named curla_sim'):
+        launch.check_graph_free('7')
+    monkeypatch.setattr(launch, 'graph_nodes', lambda domain: ['someone_else'])
+    launch.check_graph_free('7')
+
+
+@pytest.mark.unit
+def test_restart_params_resume_and_continue_the_bag():
+    params = {'curla_trainer': {'ros__parameters': {'bag_dir': 'bags/x', 'resume': False}},
+              'curla_agent': {'ros__parameters': {'load_on_start': False}}}
+    again = launch.restart_params(params)
+    assert again['curla_trainer']['ros__parameters'] == {
+        'bag_dir': 'bags/x', 'resume': True, 'bag_continue': True}
+    assert again['curla_agent']['ros__parameters']['load_on_start'] is True
+    assert params['curla_trainer']['ros__parameters']['resume'] is False  # a copy
+
+
+STUBBORN = textwrap.dedent("""
+    import signal, time
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    print('ready', flush=True)
+    time.sleep(60)
+""")
+
+
+@pytest.mark.unit
+def test_stop_all_escalates_to_sigkill_for_every_node_at_once(tmp_path):
+    procs = [NodeProcess(f'n{i}', [sys.executable, '-c', STUBBORN], str(tmp_path / f'{i}.log'))
+             for i in range(3)]
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and not all(
+            (tmp_path / f'{i}.log').read_text().strip() == 'ready' for i in range(3)):
+        time.sleep(0.05)
+    t0 = time.monotonic()
+    codes = stop_all(procs, timeout=0.5)
+    # SIGINT and SIGTERM ignored: killed after 2 x 0.5 s, together rather than one by one
+    assert codes == {'n2': -signal.SIGKILL, 'n1': -signal.SIGKILL, 'n0': -signal.SIGKILL}
+    assert time.monotonic() - t0 < 1.5 + 1.0
+
+
+LAUNCHER = textwrap.dedent("""
+    import sys, time
+    from curla_sim.ros.procs import NodeProcess
+    child = NodeProcess('child', [sys.executable, '-c',
+        'from curla_sim.ros.common import exit_with_launcher; import time; '
+        'exit_with_launcher(); print("up", flush=True); time.sleep(60)'], sys.argv[1])
+    print(child.proc.pid, flush=True)
+    time.sleep(60)
+""")
+
+
+@pytest.mark.unit
+def test_a_node_exits_when_its_launcher_is_killed(tmp_path):
+    log = tmp_path / 'child.log'
+    launcher = subprocess.Popen([sys.executable, '-c', LAUNCHER, str(log)],
+                                stdout=subprocess.PIPE, text=True)
+    child_pid = int(launcher.stdout.readline())
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and 'up' not in (log.read_text() if log.exists() else ''):
+        time.sleep(0.05)
+    assert 'up' in log.read_text()
+    launcher.kill()
+    launcher.wait()
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and _alive(child_pid):
+        time.sleep(0.05)
+    assert not _alive(child_pid), 'the node outlived its SIGKILLed launcher'
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            return f.read().split()[2] != 'Z'
+    except FileNotFoundError:
+        return False
+
+
+def _train(tmp_path, name, *extra):
+    env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    argv = [sys.executable, '-m', 'curla_trainer.cli', 'train', '--run', name,
+            '--runs-dir', str(tmp_path / 'runs'), '--bags-dir', str(tmp_path / 'bags'),
+            '--eval-every', '0', *extra]
+    return subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, start_new_session=True)
+
+
+def _node_pids(run_dir) -> list[int]:
+    out = subprocess.run(['pgrep', '-f', f'params-file {run_dir}/params.yaml'],
+                         capture_output=True, text=True)
+    return [int(p) for p in out.stdout.split()]
+
+
+def _wait_for_episodes(run_dir, n: int, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    metrics = run_dir / 'metrics.csv'
+    while time.monotonic() < deadline:
+        if metrics.exists() and len(metrics.read_text().splitlines()) > n:
+            return
+        time.sleep(0.2)
+    raise AssertionError(f'{metrics}: fewer than {n} episodes after {timeout} s')
+
+
+@pytest.mark.graph
+def test_sigterm_stops_the_graph_and_leaves_a_readable_bag(tmp_path):
+    from curla_trainer.bag.analyze import analyze_bag
+
+    proc = _train(tmp_path, 'term', '--total-steps', '5000', '--max-episode-steps', '40')
+    run_dir = tmp_path / 'runs' / 'term'
+    try:
+        _wait_for_episodes(run_dir, 2, timeout=120)
+        assert len(_node_pids(run_dir)) == 4
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=30)
+        elapsed = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert code == 128 + signal.SIGTERM
+    assert elapsed < 15
+    assert _node_pids(run_dir) == []
+    analyses, _ = analyze_bag(tmp_path / 'bags' / 'term')
+    assert len([a for a in analyses if a.complete]) >= 2
+
+
+@pytest.mark.graph
+def test_a_killed_node_restarts_the_graph_from_the_checkpoint(tmp_path):
+    from curla_trainer.bag.analyze import analyze_bag, compare_records
+    from curla_trainer.metrics import read_records
+
+    proc = _train(tmp_path, 'rst', '--total-steps', '900', '--max-episode-steps', '30')
+    run_dir = tmp_path / 'runs' / 'rst'
+    try:
+        # checkpoint_every is 10 episodes: kill the agent after the first checkpoint
+        _wait_for_episodes(run_dir, 12, timeout=180)
+        agent = subprocess.run(['pgrep', '-f', f'agent_node --ros-args --params-file {run_dir}'],
+                               capture_output=True, text=True).stdout.split()
+        assert len(agent) == 1
+        os.kill(int(agent[0]), signal.SIGKILL)
+        out, _ = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, out
+    assert 'restart 1 of at most 3' in out
+    restarts = json.loads((run_dir / 'restarts.json').read_text())
+    assert [r['node'] for r in restarts] == ['curla_agent']
+    records = read_records(run_dir / 'metrics.csv')
+    assert [r.episode for r in records] == list(range(len(records)))  # none lost, none twice
+    assert records[-1].total_steps == 900
+    assert len(list((tmp_path / 'bags' / 'rst').glob('*.mcap'))) == 2
+    analyses, _ = analyze_bag(tmp_path / 'bags' / 'rst')
+    by_episode = {a.record.episode: a.record for a in analyses if a.complete}
+    assert sorted(by_episode) == [r.episode for r in records]
+    for record in records:
+        assert compare_records(by_episode[record.episode], record) == {}, record.episode
