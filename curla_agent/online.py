@@ -7,7 +7,8 @@ learner updates when a horizon of transitions is stored (before acting on step k
 action of step k already comes from the updated policy).
 
 Episode ends: done means terminal, so the last transition is not bootstrapped (as the
-reference code does). With `truncated=True` (a time limit, or laps completed) the last
+reference code does). With `truncated=True` (a step cap, the run's budget, an abort, or
+3 laps completed: the trainer's `Termination.bootstraps`) the last
 transition is bootstrapped with gamma * V(s_k) instead. When a transition cannot be
 completed (bad input, a skipped step, a reset without done, a mode switch) it is dropped
 and the stored chain is cut there with the same bootstrap, so GAE never joins unrelated
@@ -72,7 +73,8 @@ class OnlineConfig:
 # PPOConfig fields that are agent parameters (fixed once the networks are built).
 PPO_PARAMS = ('lr', 'horizon', 'batch_size', 'epochs', 'gamma', 'gae_lambda', 'clip_eps',
               'entropy_coef', 'value_coef', 'initial_std', 'z_dim', 'max_grad_norm',
-              'action_distribution', 'eval_expected_action', 'seed')
+              'action_distribution', 'eval_expected_action', 'seed', 'advantage_norm',
+              'adam_eps')
 
 
 def agent_params_defaults() -> dict:

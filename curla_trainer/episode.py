@@ -62,8 +62,22 @@ class Termination(Enum):
 
     @property
     def is_terminal_state(self) -> bool:
-        """A true terminal state of the MDP (no bootstrap); False for truncations."""
+        """The task ended (3 laps, off-lane, stopped), as opposed to a cut (cap, abort, budget).
+
+        This is what the terminal reward options see; the learner bootstraps by `bootstraps`.
+        """
         return self in (Termination.LAPS_DONE, Termination.OFF_LANE, Termination.STOPPED)
+
+    @property
+    def bootstraps(self) -> bool:
+        """The learner bootstraps the last state's value: every ending but a failure.
+
+        3 laps done counts as a cut, like a time limit: the observation holds no lap count,
+        so the last state looks like any other on the lap, and treating it as terminal
+        would teach a value the agent cannot predict (Pardo et al. 2018, "Time limits in
+        reinforcement learning"). Off-lane and stopped are true terminal states.
+        """
+        return not self.is_failure
 
 
 @dataclass(frozen=True)

@@ -117,7 +117,8 @@ class StepDecision(NamedTuple):
     done: bool
     record: EpisodeRecord | None
     truncated: bool = False
-    """The episode was cut (step cap, abort), not ended by the task: bootstrap its value."""
+    """Bootstrap the last state's value: a cut (step cap, abort, budget) or 3 laps done
+    (`Termination.bootstraps`); False after a failure (off-lane, stopped)."""
 
 
 class SettleGate:
@@ -233,7 +234,7 @@ class TrainerCore:
             self.curriculum.observe_laps(base.laps)
         self._step += 1
         record = self._finish() if outcome.done else None
-        truncated = outcome.done and not outcome.reason.is_terminal_state
+        truncated = outcome.done and outcome.reason.bootstraps
         return StepDecision(reward, outcome.done, record, truncated)
 
     def abort(self, reason: Termination = Termination.ABORTED) -> EpisodeRecord | None:

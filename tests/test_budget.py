@@ -431,3 +431,30 @@ def test_eval_schedule_refuses_reports_that_do_not_match():
     assert schedule.next_episode().seed == 1
     with pytest.raises(ConfigError, match='>= 1 episode'):
         EvalSchedule('sca', episodes=0)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('rules, termination, truncated', [
+    # the fake stream drives 0.0005 laps a step: 0.01 laps at state 20
+    (EpisodeRules(laps_to_finish=0.01), Termination.LAPS_DONE, True),
+    (EpisodeRules(max_offset_m=0.5), Termination.OFF_LANE, False),
+])
+def test_three_laps_bootstrap_and_failures_do_not(rules, termination, truncated):
+    """A finish is a cut the observation cannot see coming (no lap count in it): bootstrap."""
+    cur = CurriculumConfig(train_episodes=1, eval_every=0)
+    core = TrainerCore(TrainerConfig(agent='curla', curriculum=cur, rules=rules,
+                                     tensorboard=False), LAP_M)
+    core.begin(core.next_plan())
+    k = 0
+    while True:
+        status = fake_status(k)
+        if termination is Termination.OFF_LANE and k == 5:
+            status['d'] = 1.0
+        decision = core.on_step(status, k * 50_000_000)
+        if decision.done:
+            break
+        k += 1
+    assert decision.record.termination is termination
+    assert decision.truncated is truncated
+    assert termination.bootstraps is truncated
+    assert termination.is_terminal_state  # both end the task (the terminal reward sees it)

@@ -375,3 +375,27 @@ def test_checkpoint_with_one_flat_adam_state_loads_per_parameter(tmp_path):
         for key in ('exp_avg', 'exp_avg_sq', 'step'):
             assert torch.equal(loaded[i][key], per_param[i][key]), (i, key)
     assert a.update(fill(a, seed=3)) == b.update(fill(b, seed=3))
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('norm, invariant', [('minibatch', True), ('rollout', True),
+                                             ('none', False)])
+def test_advantage_normalisation_makes_updates_affine_invariant(norm, invariant):
+    from curla_agent.ppo.update import Rollout, ppo_update
+
+    cfg = dataclasses.replace(TINY, advantage_norm=norm, lr=1e-2)
+    g = torch.Generator().manual_seed(0)
+    n = cfg.horizon
+    base = dict(obs=torch.randn(n, cfg.obs_dim, generator=g),
+                actions=torch.randn(n, 2, generator=g),
+                log_probs=torch.randn(n, generator=g) - 2.0,
+                returns=torch.randn(n, generator=g))
+    adv = torch.randn(n, generator=g)
+    weights = []
+    for advantages in (adv, 3.0 * adv + 5.0):
+        learner = PPOLearner(cfg)
+        ppo_update(learner.model, learner.optimizer, Rollout(advantages=advantages, **base),
+                   cfg, torch.Generator().manual_seed(1))
+        weights.append(torch.cat([p.detach().reshape(-1) for p in learner.model.parameters()]))
+    same = torch.allclose(weights[0], weights[1], rtol=1e-4, atol=1e-6)
+    assert same is invariant

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from curla_agent.errors import ConfigError
 
 ACTION_DISTRIBUTIONS = ('clipped', 'squashed')
+ADVANTAGE_NORMS = ('rollout', 'minibatch', 'none')
 
 @dataclass(frozen=True)
 class PPOConfig:
@@ -60,6 +61,11 @@ class PPOConfig:
     depends on raw alone, so PPO's ratio is the Gaussian one of raw in both cases."""
     seed: int = 0
     """Seed of weight init, action sampling and minibatch shuffling (ours)."""
+    advantage_norm: str = 'rollout'
+    """Advantages normalised to zero mean, unit std over the whole rollout ('rollout', the
+    reference code), over each minibatch ('minibatch', SB3 and CleanRL), or not ('none')."""
+    adam_eps: float = 1e-8
+    """Adam's epsilon (the reference code's TF default 1e-8; SB3 and CleanRL use 1e-5)."""
 
     @property
     def obs_dim(self) -> int:
@@ -103,6 +109,10 @@ class PPOConfig:
             (self.action_distribution in ACTION_DISTRIBUTIONS,
              f'action_distribution must be one of {", ".join(ACTION_DISTRIBUTIONS)}, got '
              f'{self.action_distribution!r}'),
+            (self.advantage_norm in ADVANTAGE_NORMS,
+             f'advantage_norm must be one of {", ".join(ADVANTAGE_NORMS)}, got '
+             f'{self.advantage_norm!r}'),
+            (self.adam_eps > 0.0, f'adam_eps must be > 0, got {self.adam_eps}'),
             (len(self.pi_hidden) >= 1 and len(self.vf_hidden) >= 1
              and min(self.pi_hidden + self.vf_hidden) >= 1,
              f'pi_hidden and vf_hidden need >= 1 layer of >= 1 unit, got {self.pi_hidden} '

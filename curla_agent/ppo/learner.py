@@ -63,7 +63,8 @@ class PPOLearner:
         self.config = (config or PPOConfig()).validate()
         self.generator = torch.Generator().manual_seed(self.config.seed)
         self.model = ActorCritic(self.config, self.generator)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.config.lr, fused=True)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.config.lr,
+                                          eps=self.config.adam_eps, fused=True)
         self.buffer = RolloutBuffer(
             self.config.horizon, self.config.obs_dim, self.config.action_dim
         )

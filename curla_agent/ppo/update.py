@@ -72,15 +72,21 @@ def ppo_update(model: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Ro
                config: PPOConfig, generator: torch.Generator) -> dict[str, float]:
     """Run `epochs` passes of shuffled minibatches; return the mean of each loss term."""
     n = rollout.obs.shape[0]
-    advantages = torch.from_numpy(normalize_advantages(rollout.advantages.numpy()))
+    advantages = rollout.advantages
+    if config.advantage_norm == 'rollout':
+        advantages = torch.from_numpy(normalize_advantages(advantages.numpy()))
     totals = dict.fromkeys(LOSS_TERMS, 0.0)
     count = 0
     for _epoch in range(config.epochs):
         order = torch.randperm(n, generator=generator)
         for start in range(0, n, config.batch_size):
             mb = order[start:start + config.batch_size]
+            mb_advantages = advantages[mb]
+            if config.advantage_norm == 'minibatch' and len(mb) > 1:
+                mb_advantages = (mb_advantages - mb_advantages.mean()) / (
+                    mb_advantages.std() + 1e-8)
             loss, terms = ppo_loss(model, rollout.obs[mb], rollout.actions[mb],
-                                   rollout.log_probs[mb], advantages[mb],
+                                   rollout.log_probs[mb], mb_advantages,
                                    rollout.returns[mb], config)
             optimizer.zero_grad()
             loss.backward()
