@@ -308,6 +308,9 @@ def _register_graph(subparsers) -> None:
     bench.add_argument('--weights', help='encoder weights (default: shipped segmentation)')
     bench.add_argument('--no-pin', action='store_true',
                        help="run the graph's nodes unpinned (default: curla train's CPU plan)")
+    bench.add_argument('--train', action='store_true',
+                       help='time the training graph (learning, bag, TensorBoard) against '
+                            'the bare graph instead of the in-process loop')
     bench.add_argument('--json', action='store_true', help='print one JSON object')
     bench.set_defaults(handler=_graph_bench)
 
@@ -317,7 +320,7 @@ def _graph_bench(args) -> int:
     from curla_trainer.ros.graph_bench import bench_graph
 
     result = bench_graph(args.steps, args.track, args.traffic, weights=args.weights,
-                         pin=not args.no_pin)
+                         pin=not args.no_pin, train=args.train)
     print_result(result, args.json)
     return 0
 

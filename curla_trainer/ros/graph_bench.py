@@ -66,59 +66,31 @@ def _inprocess(steps: int, weights: str, track: str, traffic: int) -> float:
 
 
 def bench_graph(steps: int, track: str = 'highway', traffic: int = 0, warmup: int = 50,
-                weights: str | None = None, pin: bool = True) -> dict:
+                weights: str | None = None, pin: bool = True, train: bool = False) -> dict:
     """Steps/s of the graph and of the in-process loop, measured in one run.
 
     The graph's nodes get `curla train`'s CPU affinities unless `pin` is False; the
-    in-process loop runs unpinned (it is one thread).
+    in-process loop runs unpinned (it is one thread). With `train`, the comparison is
+    instead the training graph (PPO updates, the bag recorder, TensorBoard, metrics and
+    checkpoints, as `curla train` runs it) against the bare graph (the same nodes
+    evaluating: no learning, nothing recorded), bare - train - bare.
     """
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, launch.private_domain() as (domain, _):
+        # The nodes and this process's probe meet on the run's own domain.
+        os.environ['ROS_DOMAIN_ID'] = domain
         tmp = Path(tmp)
         target, weights = _weights(tmp, weights)
-        inproc_a = _inprocess(steps // 2, weights, track, traffic)
         params = launch.load_yaml(launch.DEFAULT_PARAMS)
         launch.node_params(params, 'curla_encoder').update(target=target, weights=weights)
         trainer = launch.node_params(params, 'curla_trainer')
         trainer.update(train_episodes=10**6, eval_every=0, traffic=traffic, switch_episode=0,
                        track=track, checkpoint_every=10**6)
         launch.node_params(params, 'curla_sim')['track'] = track
-        params_file = tmp / 'params.yaml'
-        params_file.write_text(yaml.safe_dump(params))
         plan = launch.cpu_plan([node for node, _ in launch.NODES]) if pin else {}
-        procs = [NodeProcess(node, launch.node_argv(module, node, params_file),
-                             str(tmp / f'{node}.log'), cpus=plan.get(node))
-                 for node, module in launch.NODES]
-        # The probe counting steps is a fifth process: it shares the CPUs of the nodes
-        # without their own, so that it never preempts the encoder either.
-        own_cpus = os.sched_getaffinity(0)
-        if plan:
-            os.sched_setaffinity(0, plan['curla_trainer'])
-        rclpy.init()
-        probe = rclpy.create_node('curla_graph_bench')
-        count = [0]
-        lean_subscription(probe, JointState, topics.STATUS,
-                          lambda _: count.__setitem__(0, count[0] + 1))
-        executor = make_executor()
-        executor.add_node(probe)
-        try:
-            def tails() -> dict[str, str]:
-                return {p.name: (tmp / f'{p.name}.log').read_text()[-800:] for p in procs}
-
-            if not spin_until(executor, lambda: count[0] >= warmup, 120.0):
-                raise RuntimeError(f'the graph did not reach {warmup} steps in 120 s: {tails()}')
-            start, t0 = count[0], time.perf_counter()
-            while count[0] < start + steps:
-                seen = count[0]
-                if not spin_until(executor, lambda seen=seen: count[0] > seen, 30.0):
-                    raise RuntimeError(f'the graph stalled after {seen - start} timed steps '
-                                       f'(none for 30 s): {tails()}')
-            graph_rate = (count[0] - start) / (time.perf_counter() - t0)
-        finally:
-            executor.shutdown()
-            probe.destroy_node()
-            rclpy.try_shutdown()
-            stop_all(procs)
-            os.sched_setaffinity(0, own_cpus)
+        if train:
+            return _bench_train(params, tmp, steps, warmup, plan, track, traffic)
+        inproc_a = _inprocess(steps // 2, weights, track, traffic)
+        graph_rate = _time_graph(params, tmp / 'graph', steps, warmup, plan)
         inproc_b = _inprocess(steps - steps // 2, weights, track, traffic)
     inproc = 2.0 / (1.0 / inproc_a + 1.0 / inproc_b)
     return {
@@ -127,3 +99,69 @@ def bench_graph(steps: int, track: str = 'highway', traffic: int = 0, warmup: in
         'ratio': round(graph_rate / inproc, 3), 'target_ratio': 0.8,
         'cpu_plan': {node: sorted(cpus) for node, cpus in plan.items()},
     }
+
+
+def _bench_train(params: dict, tmp: Path, steps: int, warmup: int, plan: dict, track: str,
+                 traffic: int) -> dict:
+    import copy
+
+    bare = copy.deepcopy(params)
+    launch.node_params(bare, 'curla_trainer')['evaluate_episodes'] = 10**6
+    train = copy.deepcopy(params)
+    run_dir = tmp / 'run'
+    launch.node_params(train, 'curla_trainer').update(
+        run_dir=str(run_dir), bag_dir=str(tmp / 'bag'), checkpoint_every=10)
+    launch.node_params(train, 'curla_agent').update(
+        checkpoint_dir=str(run_dir / 'checkpoints'), tensorboard_dir=str(run_dir / 'tb'))
+    bare_a = _time_graph(bare, tmp / 'bare_a', steps // 2, warmup, plan)
+    train_rate = _time_graph(train, tmp / 'train', steps, warmup, plan)
+    bare_b = _time_graph(bare, tmp / 'bare_b', steps - steps // 2, warmup, plan)
+    bare_rate = 2.0 / (1.0 / bare_a + 1.0 / bare_b)
+    return {
+        'steps': steps, 'track': track, 'traffic': traffic,
+        'train_steps_per_s': round(train_rate, 1), 'bare_graph_steps_per_s': round(bare_rate, 1),
+        'train_ratio': round(train_rate / bare_rate, 3), 'target_train_ratio': 0.85,
+        'bare_runs_steps_per_s': [round(bare_a, 1), round(bare_b, 1)],
+        'cpu_plan': {node: sorted(cpus) for node, cpus in plan.items()},
+    }
+
+
+def _time_graph(params: dict, tmp: Path, steps: int, warmup: int, plan: dict) -> float:
+    """Start the four nodes on `params`, count /vehicle/status after `warmup`; steps/s."""
+    tmp.mkdir(parents=True, exist_ok=True)
+    params_file = tmp / 'params.yaml'
+    params_file.write_text(yaml.safe_dump(params))
+    procs = [NodeProcess(node, launch.node_argv(module, node, params_file),
+                         str(tmp / f'{node}.log'), cpus=plan.get(node))
+             for node, module in launch.NODES]
+    # The probe counting steps is a fifth process: it shares the CPUs of the nodes
+    # without their own, so that it never preempts the encoder either.
+    own_cpus = os.sched_getaffinity(0)
+    if plan:
+        os.sched_setaffinity(0, plan['curla_trainer'])
+    rclpy.init()
+    probe = rclpy.create_node('curla_graph_bench')
+    count = [0]
+    lean_subscription(probe, JointState, topics.STATUS,
+                      lambda _: count.__setitem__(0, count[0] + 1))
+    executor = make_executor()
+    executor.add_node(probe)
+    try:
+        def tails() -> dict[str, str]:
+            return {p.name: (tmp / f'{p.name}.log').read_text()[-800:] for p in procs}
+
+        if not spin_until(executor, lambda: count[0] >= warmup, 120.0):
+            raise RuntimeError(f'the graph did not reach {warmup} steps in 120 s: {tails()}')
+        start, t0 = count[0], time.perf_counter()
+        while count[0] < start + steps:
+            seen = count[0]
+            if not spin_until(executor, lambda seen=seen: count[0] > seen, 30.0):
+                raise RuntimeError(f'the graph stalled after {seen - start} timed steps '
+                                   f'(none for 30 s): {tails()}')
+        return (count[0] - start) / (time.perf_counter() - t0)
+    finally:
+        executor.shutdown()
+        probe.destroy_node()
+        rclpy.try_shutdown()
+        stop_all(procs)
+        os.sched_setaffinity(0, own_cpus)
