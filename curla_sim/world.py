@@ -35,7 +35,7 @@ class CameraConfig:
     """The dashboard camera of the reference setup (CARLA RGB camera at x 1.6 m, z 1.7 m)."""
 
     width: int = 160
-    """Image width, px (DESIGN section 3: 160x80)."""
+    """Image width, px (the paper: 160x80)."""
     height: int = 80
     """Image height, px."""
     forward: float = 1.6
@@ -58,7 +58,7 @@ class CameraConfig:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Everything the world needs; defaults are the paper's setup (DESIGN section 3)."""
+    """Everything the world needs; defaults are the paper's setup (160x80 camera, 20 Hz control)."""
 
     track: str = 'highway'
     """Registered layout name (curla_sim.track.track_names()) or path to a YAML track file."""
@@ -290,6 +290,8 @@ class World:
         """Raise ConfigError, saying what is valid, when an episode config cannot run."""
         if not 0 <= ep.traffic <= self.config.max_traffic:
             raise ConfigError(f'traffic must be in 0..{self.config.max_traffic}, got {ep.traffic}')
+        if ep.seed < 0:
+            raise ConfigError(f'seed must be >= 0 (a numpy seed), got {ep.seed}')
         if not math.isfinite(ep.start_s):
             raise ConfigError(f'start_s must be finite, got {ep.start_s}')
         self.track.lane_offset(ep.lane)

@@ -35,7 +35,7 @@ NODES = (
 # Nodes that get a CPU of their own when there are enough, most critical first. Only one
 # node computes at a time in lockstep, but the others' message handling (status, reward,
 # the sim's other topics) runs while the encoder encodes; on two cores the kernel used to
-# put that work on the encoder's core and preempt it (5.6 ms per frame instead of 4.3 ms).
+# put that work on the encoder's core and preempt it (README, "CPU pinning").
 DEDICATED_CPU_ORDER = ('curla_encoder', 'curla_sim', 'curla_agent')
 
 

@@ -3,9 +3,9 @@
 Two backends run the same weights (the torch state dict of `ConvEncoder`):
 
 - `onnxruntime` (default): the conv stack and the mean head rebuilt as an ONNX graph in
-  memory, with the uint8 -> [0, 1] float, HWC -> CHW conversion inside the graph. On the
-  project's 2-core VM (AMD EPYC, Zen 1) one frame takes 2.8 ms on one thread against
-  4.3 ms for torch (bench: `curla vae bench --backend`); outputs agree to 1e-5.
+  memory, with the uint8 -> [0, 1] float, HWC -> CHW conversion inside the graph: faster
+  than torch on one thread (`curla vae bench`; figures in docs/vae.md); outputs agree to
+  1e-5 (tested).
 - `torch`: the module itself, the reference.
 """
 

@@ -101,7 +101,7 @@ class BagWriter:
     directory: Path
     """The bag directory to create (must not exist, or be empty)."""
     compression: Compression = Compression.ZSTD
-    """Chunk compression (zstd: rendered frames compress about 30x, see MEASURED.md)."""
+    """Chunk compression (zstd: rendered frames compress about 30x; docs/bag.md)."""
     chunk_size: int = 1024 * 1024
     """Uncompressed bytes per chunk; a killed run loses at most the chunk in progress."""
     flush_every_s: float = 5.0

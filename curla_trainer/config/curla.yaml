@@ -8,16 +8,16 @@ curla_sim:
     track: highway          # registered layout (highway, oval, chicane)
     control_period: 0.05    # s per control step (20 Hz)
     substeps: 5             # physics substeps per control step
-    camera_width: 160       # DESIGN section 3: 160x80 RGB
+    camera_width: 160       # the paper: 160x80 RGB
     camera_height: 80
     max_traffic: 30
     mode: lockstep          # lockstep | free_run
 curla_encoder:
   ros__parameters:
-    target: segmentation    # shipped VAE: segmentation (reference code) or rgb (paper)
+    target: segmentation    # shipped VAE: segmentation (the reference code's target) or rgb (paper)
     weights: ''             # '' = the shipped weights of `target`
     threads: 1
-    backend: onnxruntime    # onnxruntime (2.7 ms a frame here) | torch (4.3 ms)
+    backend: onnxruntime    # onnxruntime (the faster: bench/README.md) | torch
 curla_agent:
   ros__parameters:
     mode: train
