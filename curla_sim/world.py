@@ -58,7 +58,7 @@ class CameraConfig:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Everything the world needs; defaults are the paper's setup (160x80 camera, 20 Hz control)."""
+    """Everything the world needs; the defaults are the paper's setup (160x80 camera)."""
 
     track: str = 'highway'
     """Registered layout name (curla_sim.track.track_names()) or path to a YAML track file."""

@@ -62,7 +62,7 @@ class VAEConfig:
     seed: int = 0
     """Seed of initialisation, shuffling and the reparameterisation noise (not in paper)."""
     num_threads: int = 2
-    """Torch CPU threads for training (2 on a shared 2-core box, never more: more threads ran 3-10x slower there; docs/vae.md)."""
+    """Torch CPU threads for training: 2 on a 2-core box, never more (3-10x slower there)."""
 
     def __post_init__(self):
         object.__setattr__(self, 'target', Target.from_name(self.target))
