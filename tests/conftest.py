@@ -6,7 +6,8 @@ import random
 import pytest
 
 # Set before anything imports rclpy, so every context and child process inherits them.
-os.environ.setdefault('ROS_DOMAIN_ID', str(random.Random(os.getpid()).randint(1, 100)))
+# 101-232: clear of the 1-100 that `curla train` reserves for runs without a domain.
+os.environ.setdefault('ROS_DOMAIN_ID', str(random.Random(os.getpid()).randint(101, 232)))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('OMP_NUM_THREADS', '1')
 

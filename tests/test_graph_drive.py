@@ -83,12 +83,15 @@ def test_drive_bag_reproduces_the_record(drive):
     assert analyses[0].complete
 
 
-def test_train_seed_seeds_the_agent_over_the_graph(tiny_run, tmp_path):
+def test_train_seed_seeds_the_agent_over_the_graph(tiny_train, tmp_path):
     from curla_trainer.metrics import read_records
 
+    # 300 steps: two PPO updates (at 128 and 256), so the twin check below covers learning.
+    twin = tmp_path / 'inprocess'
+    tiny_train(twin, seed=1, total_steps=300)
     rows = {}
     for seed in (1, 2):
-        out = _curla('train', '--run', f's{seed}', '--seed', seed, '--total-steps', 150,
+        out = _curla('train', '--run', f's{seed}', '--seed', seed, '--total-steps', 300,
                      '--max-episode-steps', 60, '--eval-every', 0, '--no-bag', cwd=tmp_path)
         run = tmp_path / 'runs' / f's{seed}'
         assert out.returncode == 0, out.stdout + out.stderr
@@ -97,12 +100,13 @@ def test_train_seed_seeds_the_agent_over_the_graph(tiny_run, tmp_path):
         rows[seed] = [{**r.as_row(), 'wall_time_s': None}
                       for r in read_records(run / 'metrics.csv')]
         if seed == 1 and not _restarts(run):
-            # tiny_run is the same run in-process: the graph matches it row for row (a
-            # restarted step 0 would draw one more action sample and change everything).
+            # the twin is the same run in-process: the graph matches it row for row, PPO
+            # updates included (a restarted step 0 would draw one more action sample).
             assert rows[1] == [{**r.as_row(), 'wall_time_s': None}
-                               for r in read_records(tiny_run / 'metrics.csv')]
+                               for r in read_records(twin / 'metrics.csv')]
     stage1 = {seed: [r for r in rows[seed] if r['stage'] == 1] for seed in rows}
-    assert len(stage1[1]) == len(stage1[2]) == 2
+    # the switch at round(300 * 1500 / 3500) = 129 steps: episodes end at 60, 120, 180
+    assert len(stage1[1]) == len(stage1[2]) == 3
     # An empty road in stage 1: only the agent's seed can make these differ (see
     # test_eval_cli.test_the_episode_seed_alone_does_not_change_an_empty_road).
     for a, b in zip(stage1[1], stage1[2], strict=True):
