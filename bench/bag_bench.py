@@ -6,20 +6,17 @@ status, reward, /clock, latent 64 floats), then times `analyze_bag` and `bag_inf
 
 import argparse
 import json
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'tests'))
-from bag_synth import clock, encode, image, joint_state  # noqa: E402
-
-from curla_sim.ros import topics  # noqa: E402
+from curla_sim.ros import topics
 from curla_trainer.bag import BagWriter  # noqa: E402
 from curla_trainer.bag.analyze import analyze_bag  # noqa: E402
 from curla_trainer.bag.info import bag_info  # noqa: E402
+from curla_trainer.bag.synthetic import clock, encode, image, joint_state
 
 
 def main():

@@ -6,11 +6,11 @@ import sys
 from dataclasses import fields
 
 import pytest
-from bag_synth import synthetic_run, write_run_bag
 
 from curla_sim.ros import topics
 from curla_trainer.bag.analyze import analyze_bag
 from curla_trainer.bag.info import bag_info
+from curla_trainer.bag.synthetic import synthetic_run, write_run_bag
 from curla_trainer.episode import EpisodeRecord, Termination
 from curla_trainer.metrics import MetricsWriter, read_records
 
@@ -24,7 +24,7 @@ def run(tmp_path_factory):
 
 @pytest.mark.unit
 def test_synthetic_stream_covers_each_ending(run):
-    # hand-checked against the profiles in bag_synth: the test data mean what they claim
+    # hand-checked against the profiles in curla_trainer.bag.synthetic: the data mean it
     _, _, records = run
     assert [r.termination for r in records] == [
         Termination.OFF_LANE, Termination.LAPS_DONE, Termination.STOPPED]

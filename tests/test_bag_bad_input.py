@@ -6,11 +6,11 @@ import sys
 import warnings
 
 import pytest
-from bag_synth import joint_state, string
 
 from curla_sim.ros import topics
 from curla_trainer.bag import BagError, BagReader, BagTruncatedWarning, BagWriter
 from curla_trainer.bag.info import bag_info
+from curla_trainer.bag.synthetic import joint_state, string
 
 N = 300
 

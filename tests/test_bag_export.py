@@ -5,11 +5,11 @@ import sys
 
 import numpy as np
 import pytest
-from bag_synth import synthetic_run, write_run_bag
 from PIL import Image
 
 from curla_trainer.bag.export import export_episode
 from curla_trainer.bag.reader import BagError
+from curla_trainer.bag.synthetic import synthetic_run, write_run_bag
 
 
 @pytest.fixture(scope='module')

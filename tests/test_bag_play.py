@@ -3,12 +3,12 @@
 import time
 
 import pytest
-from bag_synth import synthetic_run, write_run_bag
 
 from curla_sim.ros import topics
 from curla_trainer.bag.cdr import leading_stamp_ns
 from curla_trainer.bag.playback import PlayOptions, schedule, selected_topics
 from curla_trainer.bag.reader import BagError, BagReader
+from curla_trainer.bag.synthetic import synthetic_run, write_run_bag
 
 
 @pytest.fixture(scope='module')

@@ -337,12 +337,12 @@ def test_recorder_node_writes_received_bytes(tmp_path):
 @pytest.mark.unit
 @pytest.mark.parametrize('frame_id', ['', 'a', 'ab', 'abc', 'base_link'])
 def test_fast_joint_state_reader_matches_schema_decoder(frame_id):
-    from bag_synth import encode
     from mcap.records import Schema
     from mcap_ros2.decoder import DecoderFactory
 
     from curla_trainer.bag.cdr import joint_state_values
     from curla_trainer.bag.msgdef import message_definition
+    from curla_trainer.bag.synthetic import encode
 
     type_name = 'sensor_msgs/msg/JointState'
     names = ['x', 'speed_kmh', 'collision_intensity', 'd'][: 1 + len(frame_id) % 4]

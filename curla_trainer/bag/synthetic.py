@@ -1,4 +1,4 @@
-"""Synthetic runs for the bag tests: a step stream fed to the live episode core and to a bag.
+"""Synthetic runs for bag tests and benchmarks: a step stream fed to the episode core and a bag.
 
 Messages are CDR-encoded with mcap_ros2's encoder from the installed .msg definitions:
 exact wire bytes, no rclpy (so these helpers also serve the unit tier).
@@ -26,6 +26,7 @@ TYPES = {
 
 
 def encode(type_name, value):
+    """CDR bytes of `value` (a dict) as the ROS 2 message `type_name`."""
     from mcap_ros2._dynamic import serialize_dynamic
 
     if type_name not in _ENCODERS:
@@ -38,6 +39,7 @@ def _stamp(ns):
 
 
 def joint_state(ns, values):
+    """A serialized sensor_msgs/JointState stamped `ns` with `values` as name -> position."""
     return encode('sensor_msgs/msg/JointState', {
         'header': {'stamp': _stamp(ns), 'frame_id': ''},
         'name': list(values), 'position': [float(v) for v in values.values()],
@@ -46,6 +48,7 @@ def joint_state(ns, values):
 
 
 def image(ns, pixels):
+    """A serialized rgb8 sensor_msgs/Image stamped `ns` from an (h, w, 3) uint8 array."""
     h, w, _ = pixels.shape
     return encode('sensor_msgs/msg/Image', {
         'header': {'stamp': _stamp(ns), 'frame_id': 'camera'}, 'height': h, 'width': w,
@@ -54,10 +57,12 @@ def image(ns, pixels):
 
 
 def clock(ns):
+    """A serialized rosgraph_msgs/Clock at `ns`."""
     return encode('rosgraph_msgs/msg/Clock', {'clock': _stamp(ns)})
 
 
 def string(text):
+    """A serialized std_msgs/String."""
     return encode('std_msgs/msg/String', {'data': text})
 
 
