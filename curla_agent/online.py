@@ -38,6 +38,9 @@ PRETRAINED_POLICY = Path(__file__).resolve().parent / 'weights' / 'pretrained_po
 
 _LOG = logging.getLogger('curla_agent.online')
 
+EVAL_ACTIONS = ('expected', 'mean')
+"""Evaluation actions: E[clip(a)] (ours, the default) or clip(mean) (the paper's greedy)."""
+
 # v_max of the speed reward (eq 7-8), 105 km/h, in m/s.
 V_MAX_MPS = 105.0 / 3.6
 
@@ -127,6 +130,7 @@ class OnlineAgent:
         self._neutral = np.clip(np.zeros(self.ppo.action_dim, np.float32),
                                 self.ppo.action_low, self.ppo.action_high).astype(np.float32)
         self.mode = mode
+        self._expected: bool | None = None  # evaluation action set at run time (set_mode)
         self.n_episodes = 0
         self.n_dropped = 0
         self._pending: _Pending | None = None
@@ -193,7 +197,8 @@ class OnlineAgent:
             self._last_action = self._neutral.copy()
             return StepOutcome(self._last_action, metrics,
                                f'{warning}; sent a neutral action, recorded nothing')
-        act = self.learner.act(obs, deterministic=self.mode is AgentMode.EVAL)
+        act = self.learner.act(obs, deterministic=self.mode is AgentMode.EVAL,
+                               expected=self._expected)
         if self.mode is AgentMode.TRAIN:
             self._pending = _Pending(obs, act.raw_action, act.log_prob, act.value)
         self._last_action = act.action
@@ -230,12 +235,27 @@ class OnlineAgent:
 
     # -- mode and persistence -------------------------------------------------------------
 
-    def set_mode(self, mode: AgentMode | str) -> None:
-        """Switch TRAIN / EVAL; an unfinished transition is dropped (its chain is cut)."""
+    def set_mode(self, mode: AgentMode | str, eval_action: str | None = None) -> None:
+        """Switch TRAIN / EVAL; an unfinished transition is dropped (its chain is cut).
+
+        `eval_action` says how EVAL acts until the next `set_mode`: 'expected' (E[clip(a)])
+        or 'mean' (clip(mean), the paper's greedy action); None or '' = the policy's own
+        `eval_expected_action`. It changes nothing a checkpoint or policy file holds.
+        """
         mode = mode if isinstance(mode, AgentMode) else AgentMode.from_name(mode)
+        if eval_action not in EVAL_ACTIONS + ('', None):
+            valid = ', '.join(repr(a) for a in EVAL_ACTIONS)
+            raise ConfigError(f'unknown evaluation action {eval_action!r}; valid: {valid}')
         if mode is not self.mode and self._pending is not None:
             self._drop_pending()
         self.mode = mode
+        self._expected = None if not eval_action else eval_action == 'expected'
+
+    @property
+    def eval_action(self) -> str:
+        """How EVAL acts now: 'expected' (E[clip(a)]) or 'mean' (clip(mean))."""
+        expected = self.ppo.eval_expected_action if self._expected is None else self._expected
+        return 'expected' if expected else 'mean'
 
     def save(self, path: str | os.PathLike):
         """Checkpoint the learner plus this agent's counters (atomic write)."""

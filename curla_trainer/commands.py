@@ -7,6 +7,8 @@ come here: `train` and `graph` (the trainer side), `bag` (the recording side).
 
 import argparse
 
+from curla_trainer.study_commands import _register_study
+
 
 def register(subparsers) -> None:
     """Add curla_trainer's subcommands to the top-level `curla` parser."""
@@ -16,6 +18,7 @@ def register(subparsers) -> None:
     _register_graph(subparsers)
     _register_plot(subparsers)
     _register_bag(subparsers)
+    _register_study(subparsers)
 
 
 # -- curla train -----------------------------------------------------------------------

@@ -7,7 +7,9 @@ Agents (paper section 4, "CuRLA", "One-Fold CL", "SCA"):
 - `curla`: revised reward, no traffic and no penalty until the switch, then both.
 
 Schedule: `train_episodes` training episodes; after every `eval_every` training episodes one
-evaluation round of `eval_episodes` episodes (deterministic policy, lap start). Evaluation
+evaluation round (deterministic policy, lap start): one pass of `eval_episodes` episodes per
+evaluation action of `eval_actions`, in that order (e.g. the paper's greedy clip(mean),
+then our E[clip(a)]). The round counts once all its passes are done. Evaluation
 episodes never count as training episodes. Stage 1 runs before the switch, stage 2 from
 it: with `SwitchMode.FIXED` (the paper) the switch is at training episode
 `switch_episode` (0-based, i.e. after 1,500 episodes); with `SwitchMode.GATED` (beyond the
@@ -23,9 +25,10 @@ the budget is cut there (a truncation), the fixed switch comes at `switch_step` 
 `eval_every_steps`, evaluation rounds come every that many training steps. Evaluation
 steps never count against the budget.
 
-Seeds: training episode i uses `base_seed + i`; evaluation episode j (counted over the run)
-uses `base_seed + EVAL_SEED_OFFSET + j`, so both are reproducible on resume and never
-collide.
+Seeds: training episode i uses `base_seed + i`; evaluation episode j (counted over the run,
+one pass) uses `base_seed + EVAL_SEED_OFFSET + j`, so both are reproducible on resume and
+never collide. Every pass of a round uses the same seeds: episode k of each pass drives the
+same traffic, so the actions compare on the same episodes.
 
 Start point (`StartPoints`): in training, the last `checkpoint_spacing_m` checkpoint the agent
 reached (as the reference code does: 50 m, kept across episodes, wrapped at the lap
@@ -46,6 +49,8 @@ from curla_trainer.rewards import DEFAULT_CONFIG, RewardConfig, RewardKind, Step
 
 EVAL_SEED_OFFSET = 1_000_000
 STATE_VERSION = 1
+EVAL_ACTIONS = ('expected', 'mean')
+"""Evaluation actions: E[clip(a)] (ours, the default) or clip(mean) (the paper's greedy)."""
 PAPER_SWITCH_FRACTION = 1500 / 3500
 """The paper's switch point as a fraction of the training budget (1,500 of 3,500 episodes)."""
 
@@ -155,10 +160,16 @@ class CurriculumConfig:
     eval_every_steps: int = 0
     """Evaluate every this many training steps instead of every `eval_every` episodes (0 =
     by episodes)."""
+    eval_actions: tuple[str, ...] = ('expected',)
+    """Evaluation actions, one pass of `eval_episodes` episodes each per round, in this
+    order: 'expected' (E[clip(a)], ours) and/or 'mean' (clip(mean), the paper's greedy).
+    The paper's study runs ('mean', 'expected'). A loop that runs more than one must
+    switch the agent's action per episode (the in-process loop does)."""
 
     def __post_init__(self):
         for name, enum_cls in _ENUM_FIELDS.items():
             object.__setattr__(self, name, enum_from(enum_cls, getattr(self, name)))
+        object.__setattr__(self, 'eval_actions', parse_eval_actions(self.eval_actions))
         for name in ('train_episodes', 'switch_episode', 'eval_every', 'traffic',
                      'gate_min_episode', 'base_seed', 'total_steps', 'switch_step',
                      'eval_every_steps'):
@@ -182,6 +193,11 @@ class CurriculumConfig:
                               f'total_steps ({self.total_steps})')
 
     @property
+    def round_episodes(self) -> int:
+        """Evaluation episodes in one round: `eval_episodes` per action."""
+        return self.eval_episodes * len(self.eval_actions)
+
+    @property
     def step_budget(self) -> bool:
         """True when the run's budget is `total_steps` environment steps."""
         return self.total_steps > 0
@@ -201,6 +217,25 @@ class CurriculumConfig:
     def from_dict(cls, data: dict) -> 'CurriculumConfig':
         """Inverse of `to_dict`; unknown keys raise ConfigError listing the valid ones."""
         return config_from_dict(cls, data)
+
+
+def parse_eval_actions(value) -> tuple[str, ...]:
+    """('mean', 'expected') from a tuple, a list or 'mean,expected'; checked, in order."""
+    if isinstance(value, str):
+        value = [part.strip() for part in value.split(',') if part.strip()]
+    try:
+        actions = tuple(str(a) for a in value)
+    except TypeError:
+        raise ConfigError(f'eval_actions must be a list of actions, got {value!r}') from None
+    valid = ', '.join(EVAL_ACTIONS)
+    if not actions:
+        raise ConfigError(f'eval_actions needs at least one action ({valid})')
+    bad = [a for a in actions if a not in EVAL_ACTIONS]
+    if bad:
+        raise ConfigError(f'eval_actions: unknown {bad}; valid: {valid}')
+    if len(set(actions)) != len(actions):
+        raise ConfigError(f'eval_actions lists an action twice: {list(actions)}')
+    return actions
 
 
 @dataclass(frozen=True)
@@ -231,6 +266,9 @@ class EpisodePlan:
     """Start position along the lap, m."""
     start_policy: StartPolicy
     """How start_s was chosen (LAP_START for evaluation)."""
+    eval_action: str = ''
+    """The evaluation action of this episode ('expected' or 'mean'); '' in training, and
+    in an evaluation schedule that names none (the agent's own setting)."""
 
     def step_reward(self, config: RewardConfig = DEFAULT_CONFIG) -> StepReward:
         """The reward function of this episode."""
@@ -241,7 +279,7 @@ class EpisodePlan:
         return dict(
             episode=self.episode, train_episode=self.train_episode, agent=self.agent,
             stage=self.stage, eval=self.eval, seed=self.seed, traffic=self.traffic,
-            start_s=self.start_s,
+            start_s=self.start_s, eval_action=self.eval_action,
         )
 
 
@@ -314,9 +352,10 @@ class CurriculumState:
     eval_rounds_done: int = 0
     """Completed evaluation rounds."""
     round_laps: list[float] = field(default_factory=list)
-    """Laps of the evaluation episodes of the round in progress."""
+    """Laps of the evaluation episodes of the round in progress (every pass, in order)."""
     eval_round_laps: list[float] = field(default_factory=list)
-    """Mean laps of every completed evaluation round (the gate reads the last ones)."""
+    """Mean laps of every completed evaluation round's last pass (the gate reads the last
+    rounds; with ('mean', 'expected') that is the expected action's pass)."""
     switched_at: int | None = None
     """Training episode where stage 2 started, None while in stage 1."""
     checkpoint_s: float = 0.0
@@ -411,14 +450,20 @@ class Curriculum:
         """The next episode to run (None when finished); asking twice gives the same plan."""
         if self.finished:
             return None
-        state, agent = self.state, self.agent
+        state, agent, cfg = self.state, self.agent, self.config
         is_eval = self.eval_due
         stage = self.stage
-        seed = (
-            self.config.base_seed + EVAL_SEED_OFFSET + state.evals_done
-            if is_eval
-            else self.config.base_seed + state.train_done
-        )
+        eval_action = ''
+        if is_eval:
+            # Position in the round: pass (which action) and episode k of the pass. Every
+            # pass of a round uses the round's seeds; with one action j = evals_done.
+            done = len(state.round_laps)
+            actions = cfg.eval_actions
+            eval_action = actions[(done // cfg.eval_episodes) % len(actions)]
+            j = (state.evals_done - done) // len(actions) + done % cfg.eval_episodes
+            seed = cfg.base_seed + EVAL_SEED_OFFSET + j
+        else:
+            seed = cfg.base_seed + state.train_done
         return EpisodePlan(
             episode=state.episodes_done,
             train_episode=state.train_done,
@@ -432,6 +477,7 @@ class Curriculum:
             seed=seed,
             start_s=self.starts.start_for(is_eval),
             start_policy=StartPolicy.LAP_START if is_eval else self.config.start_policy,
+            eval_action=eval_action,
         )
 
     def begin(self, plan: EpisodePlan) -> None:
@@ -456,8 +502,9 @@ class Curriculum:
         if eval:
             state.evals_done += 1
             state.round_laps.append(float(laps))
-            if len(state.round_laps) >= self.config.eval_episodes:
-                state.eval_round_laps.append(sum(state.round_laps) / len(state.round_laps))
+            if len(state.round_laps) >= self.config.round_episodes:
+                last_pass = state.round_laps[-self.config.eval_episodes:]
+                state.eval_round_laps.append(sum(last_pass) / len(last_pass))
                 state.round_laps = []
                 state.eval_rounds_done += 1
                 self._maybe_gate_switch()
@@ -521,14 +568,19 @@ class EvalSchedule(Curriculum):
     Evaluation episode j uses seed `base_seed + j` (the traffic's placement; an empty road
     is the same every time) and the agent's final-stage reward (stage 2: the collision
     penalty for curla and onefold), so returns compare with a run's late evaluations.
+    `action` names the evaluation action on the plans and records ('' = none named); the
+    agent must act with it (`evaluate.eval_params` sets both).
     """
 
     saves_checkpoints = False
 
     def __init__(self, agent: AgentSpec | str, episodes: int, traffic: int = 0,
-                 base_seed: int = 0, track_length_m: float | None = None):
+                 base_seed: int = 0, track_length_m: float | None = None, action: str = ''):
         if int(episodes) != episodes or episodes < 1:
             raise ConfigError(f'evaluation needs >= 1 episode, got {episodes}')
+        if action:
+            parse_eval_actions([action])
+        self.action = action
         config = CurriculumConfig(train_episodes=0, switch_episode=0, eval_every=0,
                                   traffic=traffic, base_seed=base_seed,
                                   start_policy=StartPolicy.LAP_START)
@@ -558,7 +610,7 @@ class EvalSchedule(Curriculum):
             episode=j, train_episode=0, eval=True, eval_index=j, agent=self.agent.name,
             stage=2, reward=self.agent.reward, penalty=self.agent.penalty(2),
             traffic=self.config.traffic, seed=self.config.base_seed + j, start_s=0.0,
-            start_policy=StartPolicy.LAP_START,
+            start_policy=StartPolicy.LAP_START, eval_action=self.action,
         )
 
     def report(self, episode: int, eval: bool, laps: float,  # noqa: A002

@@ -20,7 +20,9 @@ needs a settling time.
 
 A collision event is a rising edge of contact: a state whose intensity is above
 `collision_threshold` after one at or below it (or the first state of the episode). A
-contact that lasts several steps is one event.
+contact that lasts several steps is one event; `contact_steps` counts the states in contact
+(each state of that contact), so contact_steps / (steps + 1) is the share of the episode's
+states spent in contact.
 """
 
 import math
@@ -201,6 +203,12 @@ class EpisodeRecord:
     total_steps: int = 0
     """Training environment steps of the run up to the end of this episode (evaluation
     episodes add none: theirs is the count they were evaluated at)."""
+    eval_action: str = ''
+    """Evaluation action: 'expected' (E[clip(a)]) or 'mean' (clip(mean), the paper's
+    greedy); '' for training episodes and for rows from before the column."""
+    contact_steps: int = 0
+    """States of the episode in contact (intensity > collision_threshold), step 0 included;
+    the share of states in contact is contact_steps / (steps + 1)."""
 
     def __post_init__(self):
         self.termination = enum_from(Termination, self.termination)
@@ -239,6 +247,7 @@ class EpisodeTracker:
         self._in_contact = False
         self.distance_m = 0.0
         self.collisions = 0
+        self.contact_steps = 0
         self.episode_return = 0.0
         self.laps = 0.0
         self.reason: Termination | None = None
@@ -316,6 +325,7 @@ class EpisodeTracker:
         contact = status.collision_intensity > self.rules.collision_threshold
         if contact and not self._in_contact:
             self.collisions += 1
+        self.contact_steps += int(contact)
         self._in_contact = contact
         self._low_since = low_since
         self._last_t = t
@@ -344,6 +354,7 @@ class EpisodeTracker:
         start_s: float,
         wall_time_s: float = 0.0,
         total_steps: int = 0,
+        eval_action: str = '',
     ) -> EpisodeRecord:
         """The finished episode's record (raises if it has not ended)."""
         if not self.done:
@@ -371,4 +382,6 @@ class EpisodeTracker:
             start_s=float(start_s),
             wall_time_s=float(wall_time_s),
             total_steps=int(total_steps),
+            eval_action=str(eval_action),
+            contact_steps=self.contact_steps,
         )

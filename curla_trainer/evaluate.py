@@ -19,11 +19,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from curla_trainer import launch
+from curla_trainer.curriculum import EVAL_ACTIONS
 from curla_trainer.episode import EpisodeRecord
 from curla_trainer.errors import ConfigError
 
 PRETRAINED = 'pretrained'
-ACTIONS = ('expected', 'mean')
+ACTIONS = EVAL_ACTIONS
 """Evaluation actions: E[clip(a)] (ours, the default) or clip(mean) (the paper's greedy)."""
 
 
@@ -97,7 +98,7 @@ def eval_params(source: AgentSource, episodes: int, track: str | None = None,
     get_track(track)  # a bad name or file fails here, before any node starts
     trainer.update(agent=source.agent, track=track, traffic=int(traffic), laps=float(laps),
                    max_episode_steps=int(max_episode_steps), evaluate_episodes=int(episodes),
-                   seed=int(seed), resume=False)
+                   seed=int(seed), resume=False, eval_actions=[action])
     launch.node_params(params, 'curla_sim')['track'] = track
     agent = launch.node_params(params, 'curla_agent')
     agent.update(mode='eval', policy_file=str(Path(source.policy_file).resolve()),

@@ -18,14 +18,20 @@ from curla_trainer.trainer import TrainerCore
 
 def run_episode(world: World, encoder, agent, core: TrainerCore,
                 max_steps: int | None = None) -> tuple[EpisodeRecord | None, int]:
-    """Run the core's next episode to its end (or `max_steps` states); (record, states)."""
+    """Run the core's next episode to its end (or `max_steps` states); (record, states).
+
+    An evaluation episode acts with its plan's `eval_action` ('' = the agent's own).
+    """
     from curla_agent.online import AgentMode
 
     plan = core.next_plan()
     if plan is None:
         return None, 0
     core.begin(plan)
-    agent.set_mode(AgentMode.EVAL if plan.eval else AgentMode.TRAIN)
+    if plan.eval:
+        agent.set_mode(AgentMode.EVAL, eval_action=plan.eval_action or None)
+    else:
+        agent.set_mode(AgentMode.TRAIN)
     res = world.reset(EpisodeConfig(seed=plan.seed, traffic=plan.traffic,
                                     start_s=plan.start_s, eval=plan.eval))
     states = 0
@@ -96,7 +102,7 @@ def build_loop(params: dict, run_dir: Path | None = None, resume: bool = False,
         ppo, online = agent_configs({k: v for k, v in agent_p.items()
                                      if k in agent_params_keys()})
         agent = OnlineAgent(ppo, online, AgentMode.TRAIN)
-    config = trainer_config(trainer_p)
+    config = trainer_config(trainer_p, switches_eval_action=True)  # run_episode does
     world = World(SimConfig.from_params({**sim_p, 'track': trainer_p.get('track', 'highway')}))
     try:
         if resume:

@@ -19,7 +19,7 @@ METRICS_FILE = 'metrics.csv'
 COLUMNS = EpisodeRecord.field_names()
 # Columns added after files were first written: a file without them still reads (their
 # defaults), so published metrics stay plottable.
-LATER_COLUMNS = {'total_steps': 0}
+LATER_COLUMNS = {'total_steps': 0, 'eval_action': '', 'contact_steps': 0}
 _TYPES = {f.name: f.type for f in fields(EpisodeRecord)}
 _TRUE = {'1', 'true', 'True'}
 _FALSE = {'0', 'false', 'False'}
@@ -174,8 +174,14 @@ class TensorBoardLogger:
         self._writer = SummaryWriter(log_dir=str(logdir))
 
     def log(self, record: EpisodeRecord) -> None:
-        """Write the record's scalars at step = its training-episode count."""
-        prefix = 'eval' if record.eval else 'train'
+        """Write the record's scalars at step = its training-episode count.
+
+        Evaluation episodes go under `eval/`, those of the paper's greedy action under
+        `eval_mean/` (a run evaluating with both gets two curves, not one zigzag).
+        """
+        prefix = 'train'
+        if record.eval:
+            prefix = 'eval_mean' if record.eval_action == 'mean' else 'eval'
         for name in TB_SCALARS:
             self._writer.add_scalar(
                 f'{prefix}/{name}', float(getattr(record, name)), record.train_episode

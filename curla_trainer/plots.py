@@ -3,7 +3,9 @@
 Each figure plots one metric against the training-episode count (evaluation episodes sit at
 the count of training episodes done before them), the raw curve faint behind its
 TensorBoard-style smoothed curve (debiased EMA, weight 0.999 as in the paper), one colour
-per run with the agent name in the legend. We add collisions per km.
+per run with the agent name in the legend. We add collisions per km. A run that evaluates
+with both actions gets one evaluation curve per action (the paper's greedy clip(mean)
+dashed).
 """
 
 import json
@@ -133,9 +135,19 @@ def _labels(runs: list[Run]) -> list[str]:
     ]
 
 
-def series(run: Run, spec: FigureSpec) -> tuple[np.ndarray, np.ndarray]:
-    """(training-episode count, value) of the run's episodes of the figure's kind."""
-    chosen = [r for r in run.records if r.eval == spec.eval]
+def eval_actions(run: Run) -> list[str]:
+    """The evaluation actions of the run's evaluation rows, in first-seen order."""
+    return list(dict.fromkeys(r.eval_action for r in run.records if r.eval))
+
+
+def series(run: Run, spec: FigureSpec,
+           action: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(training-episode count, value) of the run's episodes of the figure's kind.
+
+    `action` keeps only the evaluation episodes of that evaluation action (None: all).
+    """
+    chosen = [r for r in run.records if r.eval == spec.eval
+              and (action is None or r.eval_action == action)]
     x = np.array([r.train_episode for r in chosen], dtype=float)
     y = np.array([float(getattr(r, spec.field)) for r in chosen], dtype=float)
     return x, y
@@ -159,16 +171,25 @@ def plot_runs(
     colours = plt.rcParams['axes.prop_cycle'].by_key()['color']
     written = []
     for spec in FIGURES:
-        data = [series(run, spec) for run in runs]
-        if not any(len(x) for x, _ in data):
+        curves = []  # (run index, label, line style, x, y)
+        for i, (run, label) in enumerate(zip(runs, labels, strict=True)):
+            actions = eval_actions(run) if spec.eval else []
+            if len(actions) < 2:
+                curves.append((i, label, '-', *series(run, spec)))
+                continue
+            for action in actions:
+                curves.append((i, f'{label} ({action or "?"})', '--' if action == 'mean' else '-',
+                               *series(run, spec, action)))
+        if not any(len(x) for *_, x, _ in curves):
             continue
         fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
-        for i, ((x, y), label) in enumerate(zip(data, labels, strict=True)):
+        for i, label, style, x, y in curves:
             if not len(x):
                 continue
             colour = colours[i % len(colours)]
-            ax.plot(x, y, color=colour, alpha=0.2, linewidth=0.8)
-            ax.plot(x, ema_tensorboard(y, smoothing), color=colour, linewidth=1.8, label=label)
+            ax.plot(x, y, color=colour, alpha=0.2, linewidth=0.8, linestyle=style)
+            ax.plot(x, ema_tensorboard(y, smoothing), color=colour, linewidth=1.8,
+                    linestyle=style, label=label)
         ax.set_title(spec.title)
         ax.set_xlabel('training episodes')
         ax.set_ylabel(spec.ylabel)

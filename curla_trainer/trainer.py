@@ -14,7 +14,13 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
-from curla_trainer.curriculum import Curriculum, CurriculumConfig, EpisodePlan, EvalSchedule
+from curla_trainer.curriculum import (
+    Curriculum,
+    CurriculumConfig,
+    EpisodePlan,
+    EvalSchedule,
+    parse_eval_actions,
+)
 from curla_trainer.episode import (
     EpisodeRecord,
     EpisodeRules,
@@ -64,20 +70,35 @@ TRAINER_PARAMS = {
     'switch_step': _CUR.switch_step, 'switch_fraction': _CUR.switch_fraction,
     'eval_every_steps': _CUR.eval_every_steps, 'max_episode_steps': _RULES.max_steps,
     'laps': _RULES.laps_to_finish, 'checkpoint_every': 10, 'reward_json': '',
-    'evaluate_episodes': 0,
+    'evaluate_episodes': 0, 'eval_actions': _CUR.eval_actions,
 }
 """The trainer's run parameters (the `curla_trainer` section of curla.yaml) and defaults."""
 
 
-def trainer_config(p: dict) -> TrainerConfig:
-    """The TrainerConfig of a `TRAINER_PARAMS`-shaped mapping (missing keys: defaults)."""
+def trainer_config(p: dict, switches_eval_action: bool = False) -> TrainerConfig:
+    """The TrainerConfig of a `TRAINER_PARAMS`-shaped mapping (missing keys: defaults).
+
+    `switches_eval_action`: the caller's loop hands each evaluation plan's `eval_action` to
+    the agent (the in-process loop does). Without it more than one evaluation action is
+    refused: the graph's agent node acts with its own `eval_expected_action` parameter and
+    the trainer node does not switch it per episode yet, so a second pass would run with
+    the first pass's action under the other's name.
+    """
     p = {**TRAINER_PARAMS, **p}
+    actions = parse_eval_actions(p['eval_actions'])
+    if len(actions) > 1 and not switches_eval_action:
+        raise ConfigError(
+            f'eval_actions {list(actions)}: this loop cannot switch the evaluation action '
+            'per episode (the agent node acts with its eval_expected_action parameter); '
+            'evaluate with one action, or train in-process (curla train --in-process, '
+            'curla study run)')
     curriculum = CurriculumConfig(
         train_episodes=p['train_episodes'], switch_episode=p['switch_episode'],
         eval_every=p['eval_every'], eval_episodes=p['eval_episodes'], traffic=p['traffic'],
         base_seed=p['seed'], switch_mode=p['switch_mode'], start_policy=p['start_policy'],
         gate_laps=p['gate_laps'], total_steps=p['total_steps'], switch_step=p['switch_step'],
         switch_fraction=float(p['switch_fraction']), eval_every_steps=p['eval_every_steps'],
+        eval_actions=actions,
     )
     reward = (RewardConfig.from_dict(json.loads(p['reward_json'])) if p['reward_json']
               else RewardConfig())
@@ -93,6 +114,8 @@ def progress_line(record: EpisodeRecord, curriculum: Curriculum, states: int,
                   wall_s: float) -> str:
     """The one line per episode that `curla train`, `eval` and `drive` print."""
     kind = 'eval ' if record.eval else 'train'
+    if record.eval and record.eval_action == 'mean':
+        kind = 'eval mean'  # the paper's greedy clip(mean); plain 'eval' is E[clip(a)]
     return (f'episode {record.episode:>5} [{kind}] {curriculum.progress(record)} '
             f'stage {record.stage} '
             f'laps {record.laps:6.3f} {record.avg_speed_kmh:5.1f} km/h '
@@ -102,12 +125,19 @@ def progress_line(record: EpisodeRecord, curriculum: Curriculum, states: int,
 
 
 def evaluation_schedule(p: dict, track_length_m: float) -> EvalSchedule | None:
-    """With `evaluate_episodes` > 0 only that many evaluation episodes run (`curla drive`)."""
+    """With `evaluate_episodes` > 0 only that many evaluation episodes run (`curla drive`).
+
+    They carry the one action of `eval_actions` (what `evaluate.eval_params` sets the
+    agent to act with).
+    """
     p = {**TRAINER_PARAMS, **p}
     if not p['evaluate_episodes']:
         return None
+    actions = parse_eval_actions(p['eval_actions'])
+    if len(actions) != 1:
+        raise ConfigError(f'an evaluation runs one action; eval_actions is {list(actions)}')
     return EvalSchedule(p['agent'], p['evaluate_episodes'], p['traffic'], p['seed'],
-                        track_length_m)
+                        track_length_m, action=actions[0])
 
 
 class StepDecision(NamedTuple):

@@ -19,7 +19,7 @@ from curla_trainer.episode import (
     step_status,
 )
 from curla_trainer.errors import ConfigError
-from curla_trainer.metrics import COLUMNS, MetricsWriter, read_records
+from curla_trainer.metrics import COLUMNS, LATER_COLUMNS, MetricsWriter, read_records
 from curla_trainer.rewards import RewardConfig
 from curla_trainer.trainer import (
     TRAINER_PARAMS,
@@ -386,17 +386,20 @@ def test_metrics_without_total_steps_read_as_zero(tmp_path):
         episode=0, train_episode=0, agent='curla', stage=1, eval=False, laps=0.25,
         distance_m=250.0, time_s=25.0, avg_speed_kmh=36.0, collisions=1,
         collisions_per_km=4.0, episode_return=12.5, steps=500, termination='off_lane', seed=1,
-        traffic=0, start_s=0.0, wall_time_s=3.5, total_steps=500)
+        traffic=0, start_s=0.0, wall_time_s=3.5, total_steps=500, contact_steps=3)
     path = tmp_path / 'metrics.csv'
     with MetricsWriter(path) as writer:
         writer.write(record)
     header, row = path.read_text().splitlines()
-    assert header.endswith(',total_steps') and COLUMNS[-1] == 'total_steps'
+    # A file from before total_steps (and the later columns): the first 18 columns only.
+    assert COLUMNS[18:] == ('total_steps', 'eval_action', 'contact_steps')
+    assert set(LATER_COLUMNS) == set(COLUMNS[18:])
     old = tmp_path / 'old.csv'
-    old.write_text(header.rsplit(',', 1)[0] + '\n' + row.rsplit(',', 1)[0] + '\n')
+    old.write_text(','.join(header.split(',')[:18]) + '\n' + ','.join(row.split(',')[:18])
+                   + '\n')
     back, = read_records(old)
-    assert back.total_steps == 0
-    assert {**back.as_row(), 'total_steps': 500} == record.as_row()
+    assert (back.total_steps, back.eval_action, back.contact_steps) == (0, '', 0)
+    assert {**back.as_row(), 'total_steps': 500, 'contact_steps': 3} == record.as_row()
 
 
 # -- the evaluation-only schedule -------------------------------------------------------

@@ -9,7 +9,15 @@ import pytest
 from curla_trainer.cli import main
 from curla_trainer.episode import EpisodeRecord
 from curla_trainer.metrics import MetricsWriter
-from curla_trainer.plots import FIGURES, PlotError, ema_tensorboard, load_run
+from curla_trainer.plots import (
+    FIGURES,
+    PlotError,
+    ema_tensorboard,
+    eval_actions,
+    load_run,
+    plot_runs,
+    series,
+)
 
 pytestmark = pytest.mark.unit
 
@@ -78,3 +86,25 @@ def test_plot_skips_eval_figures_without_eval_episodes(tmp_path):
 def test_plot_of_a_non_run_is_one_line_error(tmp_path, capsys):
     assert main(['plot', str(tmp_path)]) == 1
     assert 'no metrics.csv' in capsys.readouterr().err
+
+
+def test_a_run_with_both_evaluation_actions_gets_a_curve_per_action(tmp_path):
+    run_dir = tmp_path / 'both'
+    run_dir.mkdir()
+    with MetricsWriter(run_dir / 'metrics.csv') as w:
+        for episode, (is_eval, action) in enumerate(
+                [(False, ''), (True, 'mean'), (True, 'expected')] * 3):
+            w.write(EpisodeRecord(
+                episode=episode, train_episode=episode // 3 + is_eval, agent='curla', stage=1,
+                eval=is_eval, laps=0.1 if action == 'mean' else 0.2, distance_m=100.0,
+                time_s=10.0, avg_speed_kmh=36.0, collisions=0, collisions_per_km=0.0,
+                episode_return=1.0, steps=100, termination='off_lane', seed=episode,
+                traffic=0, start_s=0.0, eval_action=action))
+    run = load_run(run_dir)
+    assert eval_actions(run) == ['mean', 'expected']
+    spec = next(s for s in FIGURES if s.eval and s.field == 'laps')
+    assert series(run, spec, 'mean')[1].tolist() == [0.1] * 3
+    assert series(run, spec, 'expected')[0].tolist() == [1.0, 2.0, 3.0]
+    assert len(series(run, spec)[0]) == 6
+    written = plot_runs([run], tmp_path / 'figs')
+    assert (tmp_path / 'figs' / spec.filename) in written

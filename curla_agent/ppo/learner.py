@@ -75,15 +75,21 @@ class PPOLearner:
 
     # -- acting ---------------------------------------------------------------------------
 
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> Act:
-        """Sample a raw action ~ N(mean, std), or take the evaluation action, for one obs."""
+    def act(self, obs: np.ndarray, deterministic: bool = False,
+            expected: bool | None = None) -> Act:
+        """Sample a raw action ~ N(mean, std), or take the evaluation action, for one obs.
+
+        `expected` picks the evaluation action for this call: E[clip(a)] (True) or
+        clip(mean) (False); None = `config.eval_expected_action`. It changes nothing a
+        checkpoint holds, and nothing for the squashed distribution (tanh(mean) either way).
+        """
         with torch.inference_mode():
             x = torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1)
             mean = self.model.mean(x)[0]
             value = float(self.model.value(x)[0])
             if deterministic:
                 raw, log_prob = mean, float('nan')
-                action = self._eval_action(mean)
+                action = self._eval_action(mean, expected)
             else:
                 noise = torch.randn(mean.shape, generator=self.generator)
                 log_std = self.model.log_std
@@ -96,11 +102,13 @@ class PPOLearner:
             return Act(action.numpy().astype(np.float32), raw.numpy().astype(np.float32),
                        log_prob, value)
 
-    def _eval_action(self, mean: torch.Tensor) -> torch.Tensor:
+    def _eval_action(self, mean: torch.Tensor, expected: bool | None = None) -> torch.Tensor:
         """The deterministic action for the Gaussian mean over raw actions (see PPOConfig)."""
         if self.model.squashed:
             return self.model.to_box(mean)  # tanh(mu): the median of the sampled actions
-        if self.config.eval_expected_action:
+        if expected is None:
+            expected = self.config.eval_expected_action
+        if expected:
             return expected_clipped_action(mean, self.model.log_std.exp(), self._low_t,
                                            self._high_t)
         return torch.clamp(mean, self._low_t, self._high_t)

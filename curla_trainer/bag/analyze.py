@@ -5,8 +5,8 @@ The bag is the source of truth. The same pure core the trainer runs live,
 function `step_status` from the recorded `/vehicle/status` (STATUS_FIELDS) and
 `/trainer/reward` (REWARD_FIELDS) joined on header.stamp, so for the same episodes the
 records equal the trainer's `metrics.csv` row for row. Fields the bag does not measure
-(agent, stage, seed, traffic, start_s, train_episode, wall time) come from the trainer's
-`/trainer/episode` JSON summary when it is there.
+(agent, stage, seed, traffic, start_s, train_episode, wall time, evaluation action) come
+from the trainer's `/trainer/episode` JSON summary when it is there.
 """
 
 import struct
@@ -84,7 +84,7 @@ def read_steps(reader: BagReader) -> tuple[list[Step], dict[int, dict]]:
 def _context(summary: Mapping, episode: int, evaluation: bool) -> dict:
     """The record fields the bag does not measure, from the trainer's summary."""
     defaults = {'train_episode': 0, 'agent': '', 'stage': 0, 'seed': 0, 'traffic': 0,
-                'start_s': 0.0, 'wall_time_s': 0.0, 'total_steps': 0}
+                'start_s': 0.0, 'wall_time_s': 0.0, 'total_steps': 0, 'eval_action': ''}
     out = {k: summary.get(k, v) for k, v in defaults.items()}
     out['episode'] = int(summary.get('episode', episode))
     out['eval'] = bool(summary.get('eval', evaluation))
