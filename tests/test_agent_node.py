@@ -58,7 +58,7 @@ def spin(ex, until, timeout=5.0):
     return until()
 
 
-def send(pubs, ns, step, reward, done=0.0, latent=None):
+def send(pubs, ns, step, reward, done=0.0, latent=None, reward_step=None):
     stamp = stamp_from_ns(ns)
     img = Image()
     img.header.stamp = stamp
@@ -68,8 +68,9 @@ def send(pubs, ns, step, reward, done=0.0, latent=None):
     status = {f: 0.0 for f in topics.STATUS_FIELDS}
     status.update(step=float(step), speed_mps=5.0)
     # reward first: the join must not depend on arrival order
-    pubs['reward'].publish(named_values(stamp, dict(reward=reward, done=done, episode=0.0,
-                                                    step=float(step))))
+    pubs['reward'].publish(named_values(stamp, dict(
+        reward=reward, done=done, episode=0.0,
+        step=float(step if reward_step is None else reward_step))))
     pubs['status'].publish(named_values(stamp, status))
     pubs['latent'].publish(img)
 
@@ -105,18 +106,42 @@ def test_done_step_publishes_nothing(graph):
 
 
 @pytest.mark.node
-def test_bad_input_warns_and_keeps_running(graph):
+def test_bad_input_is_dropped_and_the_real_parts_complete_the_step(graph):
     agent, _peer, ex, pubs, got = graph
     send(pubs, 10, 0, reward=0.0)
     assert spin(ex, lambda: len(got['control']) == 1)
-    bad = np.full(Z, np.nan, np.float32)
-    send(pubs, 20, 1, reward=1.0, latent=bad)
+    # Malformed parts stamped like step 1: none may complete the step or replace a real part.
+    stamp = stamp_from_ns(20)
+    for latent in (np.full(Z, np.nan, np.float32), np.zeros(Z - 1, np.float32)):
+        img = Image()
+        img.header.stamp = stamp
+        img.height, img.width, img.encoding, img.step = 1, latent.size, '32FC1', 4 * latent.size
+        img.data = latent.tobytes()
+        pubs['latent'].publish(img)
+    no_speed = {f: 0.0 for f in topics.STATUS_FIELDS if f != 'speed_mps'}
+    pubs['status'].publish(named_values(stamp, no_speed))
+    pubs['reward'].publish(named_values(stamp, dict(reward=float('nan'), done=0.0,
+                                                    truncated=0.0, episode=0.0, step=1.0)))
+    assert spin(ex, lambda: agent.drops.total == 4)
+    assert agent.drops.counts == {'latent not finite': 1, 'latent wrong size': 1,
+                                  'status missing fields': 1, 'reward not finite': 1}
+    spin(ex, lambda: False, timeout=0.3)
+    assert len(got['control']) == 1
+    send(pubs, 20, 1, reward=1.0)
     assert spin(ex, lambda: len(got['control']) == 2)
-    assert list(got['control'][-1].position) == [0.0, 0.0]  # neutral, loop not stalled
-    assert 'NaN' in agent.agent.last.warning and len(agent.agent.learner.buffer) == 0
-    send(pubs, 30, 2, reward=float('nan'))
+    assert len(agent.agent.learner.buffer) == 1  # step 0 -> 1, with the real parts
+    # Replays of step 1 (stamp already handled) and a stale step 0 change nothing.
+    send(pubs, 20, 1, reward=1.0)
+    send(pubs, 10, 0, reward=0.0)
+    assert spin(ex, lambda: agent.drops.counts.get('latent stale stamp') == 1)
+    assert agent.drops.counts['status duplicate'] == 1 and agent.drops.counts[
+        'reward duplicate'] == 1
+    assert len(got['control']) == 2 and len(agent.agent.learner.buffer) == 1
+    # A reward that names another step is not used: the transition into step 2 is dropped.
+    send(pubs, 30, 2, reward=1.0, reward_step=5)
     assert spin(ex, lambda: len(got['control']) == 3)
-    assert len(agent.agent.learner.buffer) == 0
+    assert agent.drops.counts['reward mismatch'] == 1
+    assert len(agent.agent.learner.buffer) == 1 and 'reward missing' in agent.agent.last.warning
 
 
 @pytest.mark.node
@@ -125,6 +150,13 @@ def test_mode_parameter_and_services(graph, tmp_path):
     result = agent.set_parameters([Parameter('mode', value='explore')])[0]
     assert not result.successful and "'train', 'eval'" in result.reason
     assert not agent.set_parameters([Parameter('horizon', value=8)])[0].successful
+    for bad in (float('nan'), -1.0, 0.0, float('inf')):
+        result = agent.set_parameters([Parameter('reward_timeout_s', value=bad)])[0]
+        assert not result.successful and 'finite and > 0' in result.reason
+    result = agent.set_parameters([Parameter('load_on_start', value=True)])[0]
+    assert not result.successful and 'fixed once the agent is built' in result.reason
+    assert agent.set_parameters([Parameter('reward_timeout_s', value=0.5)])[0].successful
+    assert agent.join.timeout_s == 0.5
     assert agent.set_parameters([Parameter('mode', value='eval')])[0].successful
     assert agent.agent.mode.value == 'eval'
     for name in (topics.AGENT_SAVE, topics.AGENT_LOAD):

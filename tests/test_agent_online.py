@@ -172,9 +172,9 @@ def test_join_any_arrival_order_and_capacity():
     j = StampJoin(('a', 'b'), capacity=2)
     j.put(1, 'b', 1, now=0.0)
     j.put(2, 'b', 2, now=0.0)
-    j.put(3, 'b', 3, now=0.0)  # evicts stamp 1
-    assert len(j) == 2 and j.n_discarded == 1
-    assert j.put(3, 'a', 'x', now=0.0) == {'a': 'x', 'b': 3}
+    j.put(3, 'b', 3, now=0.0)  # beyond capacity: the newest goes (the loop's is the oldest)
+    assert len(j) == 2 and j.n_discarded == 1 and j.last_drop == 'over capacity'
+    assert j.put(2, 'a', 'x', now=0.0) == {'a': 'x', 'b': 2}
 
 
 @pytest.mark.unit

@@ -72,19 +72,39 @@ def test_reset_then_control_in_image_out_with_the_step_stamp(graph):
     assert step == 1.0
 
 
-def test_stale_and_bad_controls_never_crash_the_node(graph):
+def test_stale_and_bad_controls_are_dropped_and_counted(graph):
     sim, got, control, reset, spin_until = graph
+    control.publish(named_values(stamp_from_ns(0), {'steer': 0.0, 'throttle': 1.0}))
+    assert spin_until(lambda: sim.drops.counts.get('control before reset') == 1)
     reset()
     assert spin_until(lambda: got['image'])
     t0 = ns_from_stamp(got['image'][-1].header.stamp)
+    # Stamped like the step, but unusable: none of these steps the world.
+    bad = [{'steer': 0.0}, {'steer': float('nan'), 'throttle': 0.5},
+           {'steer': 0.0, 'throttle': 7.0}, {'steer': 0.0, 'throttle': float('inf')}]
+    for values in bad:
+        control.publish(named_values(stamp_from_ns(t0), values))
+    uneven = named_values(stamp_from_ns(t0), {'steer': 0.0, 'throttle': 1.0})
+    uneven.position = [0.0]
+    control.publish(uneven)
     control.publish(named_values(stamp_from_ns(t0 + 1), {'steer': 0.0, 'throttle': 1.0}))
-    control.publish(named_values(stamp_from_ns(t0), {'steer': 0.0}))  # no throttle
-    assert spin_until(lambda: sim.dropped_controls == 2)
-    assert len(got['image']) == 1  # neither stepped the world
-    control.publish(named_values(stamp_from_ns(t0), {'steer': float('nan'), 'throttle': 7.0}))
+    control.publish(named_values(stamp_from_ns(t0 - 1), {'steer': 0.0, 'throttle': 1.0}))
+    assert spin_until(lambda: sim.dropped_controls == 8)
+    assert sim.drops.counts == {
+        'control before reset': 1, 'control missing fields': 1, 'control not finite': 2,
+        'control out of range': 1, 'control malformed': 1, 'control future stamp': 1,
+        'control stale stamp': 1}
+    assert len(got['image']) == 1  # none stepped the world
+    control_msg = named_values(stamp_from_ns(t0), {'steer': -0.25, 'throttle': 1.0})
+    control.publish(control_msg)
     assert spin_until(lambda: len(got['image']) == 2 and len(got['status']) == 2)
     st = values_of(got['status'][-1])
-    assert st['throttle'] == 1.0 and st['steer'] == 0.0
+    assert st['throttle'] == 1.0 and st['step'] == 1.0
+    before = len(got['image'])
+    control.publish(control_msg)  # the same control again: it was answered already
+    assert spin_until(lambda: sim.drops.counts.get('control duplicate') == 1)
+    assert len(got['image']) == before
+    assert sim.drops.summary().startswith('dropped: control not finite 2, ')
 
 
 def test_invalid_parameters_are_rejected_with_a_reason(graph):
@@ -93,6 +113,16 @@ def test_invalid_parameters_are_rejected_with_a_reason(graph):
     assert not result.successful and '0..30' in result.reason
     result = sim.set_parameters([Parameter('mode', value='warp')])[0]
     assert not result.successful and 'lockstep' in result.reason
+    # A negative seed used to pass here and then crash the reset service (numpy's rng).
+    result = sim.set_parameters([Parameter('seed', value=-1)])[0]
+    assert not result.successful and 'seed must be >= 0' in result.reason
+    result = sim.set_parameters([Parameter('start_s', value=float('nan'))])[0]
+    assert not result.successful and 'start_s must be finite' in result.reason
+    for name, value in (('rate_factor', float('nan')), ('rate_factor', 0.0)):
+        result = sim.set_parameters([Parameter(name, value=value)])[0]
+        assert not result.successful and '(0, 100]' in result.reason
+    result = sim.set_parameters([Parameter('track', value='oval')])[0]
+    assert not result.successful and 'read-only' in result.reason
     result = sim.set_parameters([Parameter('lane', value=1)])[0]
     assert result.successful
     assert reset().success  # still alive and resets with the new lane

@@ -107,3 +107,28 @@ def test_a_lost_step_0_restarts_the_episode_instead_of_aborting_it(tmp_path):
     assert [r.termination.value for r in records] == ['step_cap'] * 3
     # The lost step 0 was answered by a fresh reset: one status more than rewards seen.
     assert len(statuses) == len(rewards) + 1 == 3 * 16 + 1
+
+
+def test_trainer_parameters_are_fixed_once_started_except_the_stall_timeout(tmp_path):
+    from curla_trainer.errors import ConfigError
+    from curla_trainer.ros.trainer_node import TrainerNode
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        with pytest.raises(ConfigError, match='stall_timeout_s must be finite and > 0'):
+            TrainerNode(context=ctx, parameter_overrides=[
+                Parameter('stall_timeout_s', value=-1.0)])
+        trainer = TrainerNode(context=ctx)
+        try:
+            result = trainer.set_parameters([Parameter('traffic', value=5)])[0]
+            assert not result.successful and 'traffic is fixed once the run' in result.reason
+            for bad in (0.0, float('nan')):
+                result = trainer.set_parameters([Parameter('stall_timeout_s', value=bad)])[0]
+                assert not result.successful and 'finite and > 0' in result.reason
+            assert trainer.set_parameters([Parameter('stall_timeout_s', value=3.0)])[0].successful
+            assert trainer.p['stall_timeout_s'] == 3.0
+        finally:
+            trainer.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)

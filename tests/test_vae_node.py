@@ -127,3 +127,18 @@ def test_bench_command_times_each_thread_count_and_leads_with_the_fastest(weight
     assert figures['encode_ms_p50'] == pytest.approx(fastest[1]['encode_ms_p50'], abs=1e-3)
     with pytest.raises(SystemExit, match='--threads must be >= 1'):
         main(['vae', 'bench', '--weights', str(weights), '--threads', '0'])
+
+
+@pytest.mark.node
+def test_parameters_are_fixed_once_loaded_and_duplicates_are_dropped(graph):
+    encoder, pub, received, spin_until = graph
+    result = encoder.set_parameters([Parameter('target', value='rgb')])[0]
+    assert not result.successful and 'fixed once the encoder is loaded' in result.reason
+    frame = rgb_image_msg(_frame(3))
+    frame.header.stamp = stamp_from_ns(7)
+    pub.publish(frame)
+    pub.publish(frame)  # the same stamp again: encoded once
+    assert spin_until(lambda: encoder.drops.counts.get('image duplicate') == 1)
+    assert spin_until(lambda: len(received) == 1)
+    spin_until(lambda: len(received) > 1, timeout=0.3)
+    assert len(received) == 1 and encoder.drops.summary() == 'dropped: image duplicate 1'

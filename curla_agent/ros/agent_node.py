@@ -2,6 +2,14 @@
 
 Thin: messages become numpy values, the pure OnlineAgent decides and learns, results go
 back out as messages. `python -m curla_agent.ros.agent_node` starts it.
+
+Input checks (counted per reason, logged at exit): a latent, status or reward that is
+malformed, misses a field, holds NaN/inf or an impossible value is dropped before the
+join, so it can neither complete a step nor replace the real part; a part for a stamp
+already handled is dropped as stale or duplicate; a reward whose episode and step differ
+from the status of its stamp is not used. A step whose reward never came is acted on
+after `reward_timeout_s` only when it is the step that follows the last one acted on and
+no other step completed meanwhile (otherwise it is not the loop's step).
 """
 
 import math
@@ -23,19 +31,27 @@ from curla_agent.online import (
     agent_configs,
     agent_params_defaults,
 )
+from curla_agent.ros.latent_msgs import ImageMessageError, agent_latent
 from curla_sim.ros import topics
 from curla_sim.ros.common import (
+    exit_logger,
     lean_publisher,
     lean_subscription,
     named_values,
     ns_from_stamp,
     run_node,
+    seconds_problem,
     stamp_from_ns,
 )
+from curla_sim.ros.drops import DropCounter, Rejected, reward_values, status_values, warn_drop
 from curla_sim.ros.join import StampJoin
 
 MEASUREMENTS = ('steer', 'throttle', 'speed_mps')
 CHECKPOINT_NAME = 'agent.pt'
+JOIN_CAPACITY = 64
+"""Pending stamps the join keeps (a flood of foreign stamps evicts the newest first)."""
+FIXED_PARAMS = PPO_PARAMS + ('speed_scale', 'policy_file', 'load_on_start')
+"""Parameters that only act when the agent is built."""
 
 
 class AgentNode(Node):
@@ -63,8 +79,13 @@ class AgentNode(Node):
             ppo, online = agent_configs({n: p(n) for n in learning})
             self.agent = OnlineAgent(ppo, online, mode, warn=self.get_logger().warning)
         ppo = self.agent.ppo
-        self.join = StampJoin(('latent', 'status', 'reward'), timeout_s=p('reward_timeout_s'),
-                              partial_ok=('latent', 'status'))
+        problem = seconds_problem('reward_timeout_s', p('reward_timeout_s'))
+        if problem:
+            raise CurlaAgentError(problem)
+        self.join = StampJoin(('latent', 'status', 'reward'), capacity=JOIN_CAPACITY,
+                              timeout_s=p('reward_timeout_s'), partial_ok=('latent', 'status'))
+        self.drops = DropCounter()
+        self._expect_step: int | None = None  # the step after the last one acted on
         self._writer = None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
 
@@ -91,34 +112,53 @@ class AgentNode(Node):
     # -- inputs ---------------------------------------------------------------------------
 
     def _on_latent(self, msg: Image) -> None:
-        if msg.encoding != '32FC1' or len(msg.data) != 4 * msg.width * msg.height:
-            self.get_logger().warning(
-                f'latent: encoding {msg.encoding!r} with {len(msg.data)} bytes for '
-                f'{msg.width}x{msg.height}; expected 32FC1 with 4 bytes per value'
-            )
-            latent = np.full(self.agent.ppo.z_dim, np.nan, np.float32)
-        else:
-            latent = np.frombuffer(bytes(msg.data), np.float32)
+        try:
+            latent = agent_latent(msg, self.agent.ppo.z_dim)
+        except ImageMessageError as exc:
+            self._drop(f'latent {exc.reason}', str(exc))
+            return
         self._put(msg.header.stamp, 'latent', latent)
 
     def _on_status(self, msg: JointState) -> None:
-        values = dict(zip(msg.name, msg.position, strict=False))
-        step = values.get('step', math.nan)
-        meas = np.array([values.get(n, math.nan) for n in MEASUREMENTS], np.float32)
-        self._put(msg.header.stamp, 'status', (step, meas))
+        try:
+            values = status_values(msg)
+        except Rejected as exc:
+            self._drop(f'status {exc.reason}', str(exc))
+            return
+        meas = np.array([values[n] for n in MEASUREMENTS], np.float32)
+        self._put(msg.header.stamp, 'status', (values['step'], meas, values['episode']))
 
     def _on_reward(self, msg: JointState) -> None:
-        values = dict(zip(msg.name, msg.position, strict=False))
-        self._put(msg.header.stamp, 'reward', (values.get('reward'), values.get('done', 0.0),
-                                               values.get('truncated', 0.0)))
+        try:
+            v = reward_values(msg)
+        except Rejected as exc:
+            self._drop(f'reward {exc.reason}', str(exc))
+            return
+        self._put(msg.header.stamp, 'reward',
+                  (v['reward'], v['done'], v['truncated'], v['episode'], v['step']))
+
+    def _drop(self, reason: str, detail: str) -> None:
+        warn_drop(self.get_logger(), self.drops, reason, detail)
 
     def _put(self, stamp, part, value) -> None:
-        parts = self.join.put(ns_from_stamp(stamp), part, value, now=time.monotonic())
+        stamp_ns = ns_from_stamp(stamp)
+        parts = self.join.put(stamp_ns, part, value, now=time.monotonic())
+        if self.join.last_drop is not None:
+            self._drop(f'{part} {self.join.last_drop}', f'stamp {stamp_ns} ns')
         if parts is not None:
             self._step(stamp, parts)
 
+    def _next_step(self, parts) -> bool:
+        """A step without its reward is usable only if it follows the last one acted on."""
+        step = int(parts['status'][0])
+        if step != self._expect_step:
+            self._drop('step without reward', f'step {step} is not the one after the last '
+                       f'step acted on (expected {self._expect_step})')
+            return False
+        return True
+
     def _on_expire_timer(self) -> None:
-        for stamp_ns, parts in self.join.expire(now=time.monotonic()):
+        for stamp_ns, parts in self.join.expire(now=time.monotonic(), accept=self._next_step):
             self.get_logger().warning(f'no reward for stamp {stamp_ns} ns within '
                                       f'{self.join.timeout_s} s; acting without it')
             self._step(stamp_from_ns(stamp_ns), parts)
@@ -126,12 +166,17 @@ class AgentNode(Node):
     # -- the step -------------------------------------------------------------------------
 
     def _step(self, stamp, parts) -> None:
-        step, meas = parts['status']
-        reward, done, truncated = parts.get('reward', (None, 0.0, 0.0))
-        if not math.isfinite(step):
-            self.get_logger().warning('status lacks a finite step; dropping this step')
-            return
-        action = self.agent.on_step(parts['latent'], meas, reward, float(done) >= 0.5,
+        step, meas, episode = parts['status']
+        reward, done, truncated = None, 0.0, 0.0
+        if 'reward' in parts:
+            reward, done, truncated, r_episode, r_step = parts['reward']
+            if (r_episode, r_step) != (episode, step):
+                self._drop('reward mismatch', f'reward for episode {r_episode:.0f} step '
+                           f'{r_step:.0f} at the stamp of episode {episode:.0f} step {step:.0f}')
+                reward, done, truncated = None, 0.0, 0.0
+        done = float(done) >= 0.5
+        self._expect_step = None if done else int(step) + 1
+        action = self.agent.on_step(parts['latent'], meas, reward, done,
                                     int(step), truncated=float(truncated) >= 0.5)
         if action is not None:
             self.control_pub.publish(named_values(
@@ -192,13 +237,18 @@ class AgentNode(Node):
                     mode = AgentMode.from_name(param.value)
                 except CurlaAgentError as exc:
                     return SetParametersResult(successful=False, reason=str(exc))
-            elif param.name in PPO_PARAMS + ('speed_scale', 'policy_file'):
+            elif param.name in FIXED_PARAMS:
                 return SetParametersResult(
                     successful=False,
                     reason=f'{param.name} is fixed once the agent is built; restart the node '
                            'to change it (mode, checkpoint_dir, tensorboard_dir and '
                            'reward_timeout_s can change at runtime)')
             elif param.name == 'reward_timeout_s':
+                problem = seconds_problem(param.name, param.value)
+                if problem:
+                    return SetParametersResult(successful=False, reason=problem)
+        for param in params:
+            if param.name == 'reward_timeout_s':
                 self.join.timeout_s = float(param.value)
         if mode is not None:
             self.agent.set_mode(mode)
@@ -206,7 +256,11 @@ class AgentNode(Node):
         return SetParametersResult(successful=True)
 
     def destroy_node(self):
-        """Close the TensorBoard writer with the node."""
+        """Log what was dropped; close the TensorBoard writer with the node."""
+        summary = self.drops.summary()
+        if self.join.n_discarded:
+            summary += f'; {self.join.n_discarded} incomplete stamps discarded by the join'
+        exit_logger(self).info(summary)
         if self._writer is not None:
             self._writer.close()
         return super().destroy_node()

@@ -3,13 +3,16 @@
 Parameters: `weights` (encoder .pt; empty = the shipped file of `target`), `target`
 ('segmentation' or 'rgb', which shipped weights), `threads` (1), `backend`
 ('onnxruntime', default, or 'torch'; see curla_agent.vae.encoder).
-Malformed images are dropped with a throttled warning; nothing is published for them.
+Malformed images, and a second image with a stamp already encoded, are dropped with a
+throttled warning and counted (logged at exit); nothing is published for them. The
+parameters are fixed once the encoder is loaded: setting one is refused with the reason.
 Run: `python -m curla_agent.ros.encoder_node --ros-args -p target:=rgb`.
 """
 
 import time
 
 import numpy as np
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 
@@ -22,13 +25,17 @@ from curla_agent.ros.latent_msgs import (
 from curla_agent.vae.encoder import Backend, Encoder, load_encoder
 from curla_sim.ros import topics
 from curla_sim.ros.common import (
+    exit_logger,
     lean_publisher,
     lean_subscription,
+    ns_from_stamp,
     run_node,
     stamp_from_ns,
 )
+from curla_sim.ros.drops import DropCounter, RecentStamps, warn_drop
 
 DEFAULT_TARGET = 'segmentation'
+ENCODER_PARAMS = ('weights', 'target', 'threads', 'backend')
 
 
 class EncoderNode(Node):
@@ -41,22 +48,47 @@ class EncoderNode(Node):
         threads = self.declare_parameter('threads', 1).value
         backend = self.declare_parameter('backend', Backend.ONNXRUNTIME.value).value
         self.encoder = load_encoder(target, weights or None, threads=threads, backend=backend)
-        self.dropped = 0
+        self.drops = DropCounter()
+        self._encoded = RecentStamps()
         self._pub = lean_publisher(self, Image, topics.LATENT)
         self._sub = lean_subscription(self, Image, topics.IMAGE, self._on_image)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(f'encoding {topics.IMAGE} -> {topics.LATENT} '
                                f'({self.encoder.cfg.target.value}, z={self.encoder.z_dim}, '
                                f'{self.encoder.backend.value})')
+
+    @property
+    def dropped(self) -> int:
+        """Images dropped so far, for any reason (`drops` has them per reason)."""
+        return self.drops.total
 
     def _on_image(self, msg: Image) -> None:
         try:
             image = image_to_array(msg, self.encoder.shape)
         except ImageMessageError as exc:
-            self.dropped += 1
-            self.get_logger().warning(f'dropped image ({self.dropped} so far): {exc}',
-                                      throttle_duration_sec=5.0)
+            warn_drop(self.get_logger(), self.drops, f'image {exc.reason}', str(exc))
             return
+        stamp_ns = ns_from_stamp(msg.header.stamp)
+        if stamp_ns in self._encoded:
+            # The sim publishes one image per stamp: the first one was encoded already.
+            warn_drop(self.get_logger(), self.drops, 'image duplicate',
+                      f'stamp {stamp_ns} ns was encoded already')
+            return
+        self._encoded.add(stamp_ns)
         self._pub.publish(latent_msg(self.encoder(image), msg.header))
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        fixed = [p.name for p in params if p.name in ENCODER_PARAMS]
+        if fixed:
+            return SetParametersResult(successful=False, reason=(
+                f'{", ".join(fixed)}: fixed once the encoder is loaded; restart the node '
+                'to change it'))
+        return SetParametersResult(successful=True)
+
+    def destroy_node(self):
+        """Log what was dropped with the node."""
+        exit_logger(self).info(self.drops.summary())
+        return super().destroy_node()
 
 
 def bench_encode(encoder: Encoder, iterations: int = 1000, warmup: int = 50) -> dict:

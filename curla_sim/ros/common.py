@@ -24,6 +24,18 @@ LOCKSTEP_QOS = QoSProfile(
     depth=10,
 )
 
+# What the nodes' readers of those topics keep: a lockstep topic never has more than one
+# real message in flight, but a foreign publisher can flood it. A reader's history is
+# shared by every writer, so with 10 a flood of ~100 Hz pushed a real message out while
+# its node was busy (a PPO update) or descheduled for 0.1 s, and the loop stalled. 100
+# rides out a second of that. Depth is not part of QoS matching: writers keep LOCKSTEP_QOS.
+INPUT_QOS = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+)
+
 # Latched topics (episode summaries, configuration): late joiners get the last one.
 LATCHED_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
@@ -38,9 +50,9 @@ def lean_publisher(node, msg_type, topic: str, qos: QoSProfile = LOCKSTEP_QOS):
     """A publisher without rclpy's default QoS event handlers (LOCKSTEP_QOS by default).
 
     Each handler is one more entity SingleThreadedExecutor re-adds to its wait set on every
-    wake: a ping-pong here took 0.07 ms less per round trip without them (0.64 against
-    0.71 ms). The handlers only log incompatible-QoS warnings, and every end of these
-    topics uses the same profile. Every per-step topic is created with these two.
+    wake, a cost on every lockstep round trip (README, "Executors"). The handlers only log
+    incompatible-QoS warnings, and every end of these topics uses the same profile. Every
+    per-step topic is created with these two.
     """
     return node.create_publisher(
         msg_type, topic, qos,
@@ -48,8 +60,11 @@ def lean_publisher(node, msg_type, topic: str, qos: QoSProfile = LOCKSTEP_QOS):
 
 
 def lean_subscription(node, msg_type, topic: str, callback,
-                      qos: QoSProfile = LOCKSTEP_QOS, raw: bool = False):
-    """A subscription without default QoS event handlers (see `lean_publisher`)."""
+                      qos: QoSProfile = INPUT_QOS, raw: bool = False):
+    """A subscription without default QoS event handlers (see `lean_publisher`).
+
+    INPUT_QOS by default: LOCKSTEP_QOS with a deeper history (see there).
+    """
     return node.create_subscription(
         msg_type, topic, callback, qos, raw=raw,
         event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
@@ -90,6 +105,27 @@ def values_of(msg: JointState, names: Sequence[str] | None = None) -> dict[str, 
 def all_finite(values: Mapping[str, float]) -> bool:
     """True when every value is a finite float (no NaN, no inf)."""
     return all(math.isfinite(v) for v in values.values())
+
+
+def seconds_problem(name: str, value) -> str | None:
+    """Why `value` is not a duration parameter (a finite number of seconds > 0), or None."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return f'{name} must be a number of seconds, got {value!r}'
+    if not (math.isfinite(value) and value > 0):
+        return f'{name} must be finite and > 0 s, got {value!r}'
+    return None
+
+
+def exit_logger(node):
+    """The logger for a node's last words (in `destroy_node`), also after Ctrl-C.
+
+    rclpy's signal handler shuts the context down before `run_node` destroys the node; the
+    node's own logger then still writes the line but also fails to publish it to /rosout
+    (and says so on stderr). Then this is the `<node>.exit` logger, which has no /rosout.
+    """
+    if node.context.ok():
+        return node.get_logger()
+    return rclpy.logging.get_logger(f'{node.get_logger().name}.exit')
 
 
 def make_executor():

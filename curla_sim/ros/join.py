@@ -11,6 +11,8 @@ from typing import Any
 @dataclass
 class _Entry:
     first_seen: float
+    finished_before: int
+    """How many stamps had completed when this one first appeared."""
     parts: dict[str, Any] = field(default_factory=dict)
 
 
@@ -19,8 +21,15 @@ class StampJoin:
 
     `put` returns the complete `{part: value}` dict of a stamp the moment its last part
     arrives, and forgets every older stamp (they can no longer complete in a lockstep
-    loop). `expire(now)` hands back stamps that waited longer than `timeout_s` and have
-    at least `partial_ok` parts, so a caller can act on a step whose reward never came.
+    loop). A part for a stamp already handled is discarded (`last_drop` says 'duplicate'
+    for the stamp just handled, else 'stale stamp'); a second copy of a part of a pending
+    stamp replaces the first ('duplicate'). Beyond `capacity` pending stamps the newest is
+    discarded: in lockstep the real step is the oldest pending one, and stamps ahead of
+    it can only come from someone else. `expire(now)` hands back stamps that waited
+    longer than `timeout_s` and have at least `partial_ok` parts, so a caller can act on a
+    step whose reward never came, but only if no stamp completed since they first
+    appeared (the loop is then waiting on them; one that did not stop it is not the
+    loop's step).
     """
 
     def __init__(self, required: tuple[str, ...], capacity: int = 16,
@@ -31,7 +40,10 @@ class StampJoin:
         self.partial_ok = tuple(partial_ok)
         self._entries: dict[int, _Entry] = {}
         self._done_up_to: int | None = None
+        self._n_finished = 0
         self.n_discarded = 0
+        self.last_drop: str | None = None
+        """Why the last `put` discarded its part (None: it did not)."""
 
     def __len__(self) -> int:
         return len(self._entries)
@@ -40,26 +52,44 @@ class StampJoin:
         """Add one part; return the full step when this completes its stamp."""
         if part not in self.required:
             raise KeyError(f'unknown part {part!r}; expected one of {self.required}')
+        self.last_drop = None
         if self._done_up_to is not None and stamp_ns <= self._done_up_to:
-            self.n_discarded += 1  # a late or duplicate part of a step already handled
+            # a late or duplicate part of a step already handled
+            self.last_drop = 'duplicate' if stamp_ns == self._done_up_to else 'stale stamp'
+            self.n_discarded += 1
             return None
-        entry = self._entries.setdefault(stamp_ns, _Entry(first_seen=now))
+        entry = self._entries.get(stamp_ns)
+        if entry is None:
+            entry = self._entries[stamp_ns] = _Entry(now, self._n_finished)
+        elif part in entry.parts:
+            self.last_drop = 'duplicate'  # the earlier copy is replaced
         entry.parts[part] = value
         if all(p in entry.parts for p in self.required):
             return self._finish(stamp_ns)
         while len(self._entries) > self.capacity:
-            del self._entries[min(self._entries)]
+            newest = max(self._entries)
+            del self._entries[newest]
             self.n_discarded += 1
+            if newest == stamp_ns:
+                self.last_drop = 'over capacity'
         return None
 
-    def expire(self, now: float) -> list[tuple[int, dict[str, Any]]]:
-        """Pop stamps older than timeout_s: usable ones (with every partial_ok part) first."""
+    def expire(self, now: float, accept=None) -> list[tuple[int, dict[str, Any]]]:
+        """Pop stamps older than timeout_s, handing back the usable ones, oldest first.
+
+        Usable: every partial_ok part is there, no stamp completed since it appeared, and
+        `accept(parts)` (when given) holds. The others are discarded and, unlike a usable
+        one, do not count as handled (a later part of an older stamp still joins).
+        """
         out = []
         for stamp in sorted(self._entries):
             entry = self._entries.get(stamp)
             if entry is None or now - entry.first_seen < self.timeout_s:
                 continue
-            if self.partial_ok and all(p in entry.parts for p in self.partial_ok):
+            usable = (entry.finished_before == self._n_finished and bool(self.partial_ok)
+                      and all(p in entry.parts for p in self.partial_ok)
+                      and (accept is None or accept(entry.parts)))
+            if usable:
                 out.append((stamp, self._finish(stamp)))
             else:
                 del self._entries[stamp]
@@ -72,6 +102,7 @@ class StampJoin:
             del self._entries[older]
             self.n_discarded += 1
         self._done_up_to = stamp_ns
+        self._n_finished += 1
         return parts
 
     def reset(self) -> None:

@@ -7,7 +7,6 @@ control. `python -m curla_sim.ros.sim_node --ros-args -p traffic:=20` starts it 
 """
 
 import json
-import math
 from dataclasses import fields
 from enum import Enum
 
@@ -22,14 +21,20 @@ from std_srvs.srv import Trigger
 from curla_sim.errors import CurlaSimError
 from curla_sim.ros import convert, topics
 from curla_sim.ros.common import (
-    all_finite,
+    exit_logger,
     lean_publisher,
     lean_subscription,
     ns_from_stamp,
     run_node,
-    values_of,
 )
 from curla_sim.ros.common import stamp_from_ns as to_stamp
+from curla_sim.ros.drops import (
+    DropCounter,
+    Rejected,
+    control_stamp_problem,
+    control_values,
+    warn_drop,
+)
 from curla_sim.types import Control, EpisodeConfig
 from curla_sim.world import CameraConfig, SimConfig, World
 
@@ -92,7 +97,8 @@ class SimNode(Node):
 
         self._latest = Control()
         self._timer = None
-        self.dropped_controls = 0
+        self.drops = DropCounter()
+        self._answered_ns: int | None = None  # stamp of the last control stepped on
         self._apply_mode(Mode.from_string(self.get_parameter('mode').value))
         self.get_logger().info(
             f'track {p["track"]} ({self.world.track.length:.0f} m), '
@@ -159,41 +165,31 @@ class SimNode(Node):
         response.success = True
         response.message = json.dumps({
             'episode': self.world.episode, 'stamp_ns': res.sim_time_ns,
+            'period_ns': self.world.config.control_period_ns,
             'seed': episode.seed, 'traffic': episode.traffic, 'start_s': episode.start_s,
         })
         return response
 
-    def _parse_control(self, msg: JointState) -> Control | None:
-        try:
-            values = values_of(msg, topics.CONTROL_FIELDS)
-        except KeyError as exc:
-            self._drop(f'control without the fields {topics.CONTROL_FIELDS}: {exc}')
-            return None
-        brake = dict(zip(msg.name, msg.position, strict=False)).get('brake', 0.0)
-        control, changed = Control(values['steer'], values['throttle'], brake).sanitized()
-        if changed:
-            self.get_logger().warning(
-                f'control {values} out of range or not finite; clamped to {tuple(control)}',
-                throttle_duration_sec=2.0)
-        if not all_finite(values) and not math.isfinite(sum(control)):
-            return None
-        return control
-
     def _on_control(self, msg: JointState) -> None:
-        control = self._parse_control(msg)
-        if control is None:
+        free_run = self._timer is not None
+        try:
+            values = control_values(msg, clamp=free_run)
+        except Rejected as exc:
+            self._drop(f'control {exc.reason}', str(exc))
             return
-        self._latest = control
-        if self._timer is not None:
-            return  # free run: the timer uses the latest control
+        control = Control(values['steer'], values['throttle'], values.get('brake', 0.0))
+        if free_run:
+            self._latest = control  # the timer steps with the latest control
+            return
         last = self.world.last
-        if last is None:
-            self._drop('control before the first reset; ignored')
+        stamp_ns = ns_from_stamp(msg.header.stamp)
+        problem = control_stamp_problem(stamp_ns, None if last is None else last.sim_time_ns,
+                                        self._answered_ns)
+        if problem is not None:
+            self._drop(f'control {problem}', f'stamped {stamp_ns} ns; the last step is '
+                       f'{None if last is None else last.sim_time_ns} ns')
             return
-        if ns_from_stamp(msg.header.stamp) != last.sim_time_ns:
-            self._drop(f'control stamped {ns_from_stamp(msg.header.stamp)} ns does not answer '
-                       f'the last step ({last.sim_time_ns} ns); ignored')
-            return
+        self._latest, self._answered_ns = control, stamp_ns
         self._publish(self.world.step(control))
 
     def _tick(self) -> None:
@@ -202,9 +198,13 @@ class SimNode(Node):
             return
         self._publish(self.world.step(self._latest))
 
-    def _drop(self, why: str) -> None:
-        self.dropped_controls += 1
-        self.get_logger().warning(why, throttle_duration_sec=2.0)
+    @property
+    def dropped_controls(self) -> int:
+        """Controls dropped so far, for any reason (`drops` has them per reason)."""
+        return self.drops.total
+
+    def _drop(self, reason: str, detail: str) -> None:
+        warn_drop(self.get_logger(), self.drops, reason, detail)
 
     def _publish(self, res) -> None:
         stamp = to_stamp(res.sim_time_ns)
@@ -225,7 +225,8 @@ class SimNode(Node):
             self._pub_chase.publish(convert.image_msg(stamp, chase))
 
     def destroy_node(self):
-        """Release the PyBullet client with the node."""
+        """Log what was dropped; release the PyBullet client with the node."""
+        exit_logger(self).info(self.drops.summary())
         self.world.close()
         return super().destroy_node()
 

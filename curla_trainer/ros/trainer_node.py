@@ -6,12 +6,20 @@ and done (TrainerCore does the math). On the last state it writes the record, pu
 the summary, checkpoints when due and starts the next episode. A steady-clock watchdog
 re-asks for a reset whose first observation got lost and aborts an episode whose lockstep
 loop stalled, so one dropped message never hangs a run.
+
+Only the sim's statuses count: a status is used when it is well formed (every field,
+finite, possible values) and is exactly the next one of the current episode: the sim's
+episode id and step 0's stamp come with the reset reply (a service answer), step k must
+be stamped t0 + k * period. Everything else is dropped, counted per reason and logged at
+exit. The run's parameters are fixed once it has started (set-parameter requests are
+refused with the reason), except `stall_timeout_s`.
 """
 
 import json
 import time
 from enum import Enum
 
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -25,15 +33,18 @@ from curla_sim.ros import topics
 from curla_sim.ros.common import (
     LATCHED_QOS,
     LOCKSTEP_QOS,
+    exit_logger,
     lean_publisher,
     lean_subscription,
     named_values,
     ns_from_stamp,
     run_node,
-    values_of,
+    seconds_problem,
 )
+from curla_sim.ros.drops import DropCounter, Rejected, StatusSequence, status_values, warn_drop
 from curla_sim.track import get_track
 from curla_trainer.episode import Termination
+from curla_trainer.errors import ConfigError
 from curla_trainer.trainer import (
     TRAINER_PARAMS,
     SettleGate,
@@ -50,6 +61,8 @@ PARAMS = {
     'sim_node': 'curla_sim', 'agent_node': 'curla_agent', 'settle_s': 1.0,
     'record_chase': False, 'bag_continue': False,
 }
+RUNTIME_PARAMS = ('stall_timeout_s',)
+"""Trainer parameters a set-parameters request may change; the others shape the run."""
 
 
 class Phase(Enum):
@@ -59,6 +72,7 @@ class Phase(Enum):
     RESETTING = 'resetting'
     RUNNING = 'running'
     CHECKPOINTING = 'checkpointing'
+    FINISHING = 'finishing'
     FINISHED = 'finished'
 
 
@@ -71,6 +85,9 @@ class TrainerNode(Node):
             self.declare_parameter(name, default)
         p = {name: self.get_parameter(name).value for name in PARAMS}
         self.p = p
+        problem = seconds_problem('stall_timeout_s', p['stall_timeout_s'])
+        if problem:
+            raise ConfigError(problem)
         config = trainer_config(p)
         length = get_track(p['track']).length
         run_dir = p['run_dir'] or None
@@ -93,13 +110,31 @@ class TrainerNode(Node):
         self._phase_since = time.monotonic()
         self._last_status = time.monotonic()
         self._episode_id: int | None = None
-        self._early: dict[int, JointState] = {}
+        self.drops = DropCounter()
+        self.sequence = StatusSequence()
         self._pending = 0
         self._steps = 0
         self._ep_wall = time.monotonic()
         self._start_gate = SettleGate(self.p['settle_s'])
+        self._rewards_sent = self._summaries_sent = 0
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.2, self._watchdog, clock=steady)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for param in params:
+            if param.name in RUNTIME_PARAMS:
+                problem = seconds_problem(param.name, param.value)
+                if problem:
+                    return SetParametersResult(successful=False, reason=problem)
+            elif param.name in PARAMS:
+                return SetParametersResult(successful=False, reason=(
+                    f'{param.name} is fixed once the run has started (the trainer read it at '
+                    f'start); only {", ".join(RUNTIME_PARAMS)} can change at runtime'))
+        for param in params:
+            if param.name in RUNTIME_PARAMS:
+                self.p[param.name] = float(param.value)
+        return SetParametersResult(successful=True)
 
     def _make_recorder(self, p):
         if not p['bag_dir']:
@@ -132,6 +167,7 @@ class TrainerNode(Node):
         self._phase_since = time.monotonic()
 
     def _start_next(self) -> None:
+        self.sequence.end()
         plan = self.core.next_plan()
         if plan is None:
             self._finish()
@@ -164,6 +200,7 @@ class TrainerNode(Node):
     def _request_reset(self) -> None:
         self._set_phase(Phase.RESETTING)
         self._episode_id = None
+        self.sequence.await_reset()
         self._reset.call_async(Trigger.Request()).add_done_callback(self._on_reset)
 
     def _on_reset(self, future) -> None:
@@ -172,30 +209,50 @@ class TrainerNode(Node):
             why = response.message if response else 'no response'
             self.get_logger().error(f'sim reset failed: {why}; retrying')
             return  # the watchdog retries
-        self._episode_id = json.loads(response.message)['episode']
+        reply = json.loads(response.message)
+        self._episode_id = int(reply['episode'])
         self._steps, self._ep_wall = 0, time.monotonic()
         self._last_status = time.monotonic()
-        early = self._early.pop(self._episode_id, None)
-        self._early.clear()
+        early, others = self.sequence.begin(self._episode_id, reply['stamp_ns'],
+                                            reply.get('period_ns'))
+        for _ in range(others):
+            self.drops.drop('status early unmatched')
         if early is not None:
-            self._on_status(early)
+            self._on_status(early)  # now admitted as the episode's step 0
+
+    def _drop(self, reason: str, detail: str) -> None:
+        warn_drop(self.get_logger(), self.drops, reason, detail)
 
     def _on_status(self, msg: JointState) -> None:
-        values = values_of(msg)
-        episode, step = int(values['episode']), int(values['step'])
-        if self.phase is Phase.RESETTING and self._episode_id is None:
-            if step == 0:
-                self._early[episode] = msg  # arrived before the reset response
+        try:
+            values = status_values(msg)
+        except Rejected as exc:
+            self._drop(f'status {exc.reason}', str(exc))
             return
-        if self.phase not in (Phase.RESETTING, Phase.RUNNING) or episode != self._episode_id:
-            return  # a straggler of an aborted or finished episode
-        if self.phase is Phase.RESETTING:
-            if step != 0:
+        episode, step = int(values['episode']), int(values['step'])
+        stamp_ns = ns_from_stamp(msg.header.stamp)
+        if self.phase is Phase.RESETTING and self._episode_id is None:
+            # before the reset reply: keep a step 0 until the reply says which is the sim's
+            problem = self.sequence.hold(episode, step, stamp_ns, msg)
+        else:
+            problem = self.sequence.admit(episode, step, stamp_ns)
+            if problem is None:
+                self._answer(values, msg)
                 return
+        if problem is not None:
+            self._drop(f'status {problem}', f'episode {episode} step {step} stamp {stamp_ns} '
+                       f'ns; expected episode {self.sequence.episode} step '
+                       f'{self.sequence.next_step}')
+
+    def _answer(self, values: dict[str, float], msg: JointState) -> None:
+        """Reward and done for the sim's next status (StatusSequence admitted it)."""
+        episode, step = int(values['episode']), int(values['step'])
+        if self.phase is Phase.RESETTING:
             self._set_phase(Phase.RUNNING)
         self._last_status = time.monotonic()
         decision = self.core.on_step(values, ns_from_stamp(msg.header.stamp))
         self._steps += 1
+        self._rewards_sent += 1
         self._pub_reward.publish(named_values(msg.header.stamp, {
             'reward': decision.reward, 'done': float(decision.done),
             'truncated': float(decision.truncated), 'episode': float(episode),
@@ -206,8 +263,10 @@ class TrainerNode(Node):
 
     def _end_episode(self, record) -> None:
         sim_episode, self._episode_id = self._episode_id, None
+        self.sequence.end()
         wall = max(time.monotonic() - self._ep_wall, 1e-9)
         self.get_logger().info(progress_line(record, self.core.curriculum, record.steps + 1, wall))
+        self._summaries_sent += 1
         self._pub_episode.publish(String(data=self.core.summary(record, sim_episode)))
         if self.core.checkpoint_due and self.core.run_dir is not None:
             self._set_phase(Phase.CHECKPOINTING)
@@ -224,15 +283,31 @@ class TrainerNode(Node):
         self._start_next()
 
     def _finish(self) -> None:
-        self._set_phase(Phase.FINISHED)
+        # The last reward and summary are still on their way to this node's own recorder:
+        # close the bag once it has them (at most DRAIN_S later), then end.
+        self._set_phase(Phase.FINISHING)
+
+    DRAIN_S = 2.0
+
+    def _drain(self) -> None:
+        recorder = self.recorder
+        if recorder is not None and time.monotonic() - self._phase_since < self.DRAIN_S:
+            got = recorder.received
+            if (got.get(topics.REWARD, 0) < self._rewards_sent
+                    or got.get(topics.EPISODE, 0) < self._summaries_sent):
+                return
         if self.recorder is not None:
             self.recorder.close()
             self.recorder = None
         self.core.close()
+        self._set_phase(Phase.FINISHED)
         self.get_logger().info('run finished')
 
     # --- watchdog --------------------------------------------------------------------
     def _watchdog(self) -> None:
+        if self.phase is Phase.FINISHING:
+            self._drain()
+            return
         now = time.monotonic()
         if not self._start_gate.opened:
             # Services up, and every lockstep topic has both ends: a step 0 published
@@ -271,7 +346,8 @@ class TrainerNode(Node):
             self._start_next()
 
     def destroy_node(self):
-        """Close the bag and the metrics files with the node."""
+        """Log what was dropped; close the bag and the metrics files with the node."""
+        exit_logger(self).info(self.drops.summary())
         if self.recorder is not None:
             self.recorder.close()
             self.recorder = None
