@@ -186,3 +186,29 @@ def test_a_killed_node_restarts_the_graph_from_the_checkpoint(tmp_path):
     assert sorted(by_episode) == [r.episode for r in records]
     for record in records:
         assert compare_records(by_episode[record.episode], record) == {}, record.episode
+
+
+class _Payload:
+    """A pickled object whose loading would run code (its class is looked up and called)."""
+
+    def __reduce__(self):
+        return (os.system, ('echo pwned > /dev/null',))
+
+
+@pytest.mark.unit
+def test_checkpoints_refuse_pickles_that_would_run_code(tmp_path):
+    import torch
+
+    from curla_agent.errors import CheckpointError
+    from curla_agent.online import read_policy
+    from curla_agent.vae.weights_io import WeightsError, read
+
+    path = tmp_path / 'evil.pt'
+    torch.save({'format': 'curla_agent.ppo/1', 'model': _Payload()}, path)
+    with pytest.raises(CheckpointError, match=str(path)):
+        read_policy(path)
+    with pytest.raises(WeightsError, match=f'cannot read weights file {path}'):
+        read(path)
+    path.write_bytes(path.read_bytes()[:40])  # truncated
+    with pytest.raises(WeightsError, match=f'cannot read weights file {path}'):
+        read(path)

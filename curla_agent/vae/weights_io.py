@@ -59,7 +59,11 @@ def read(path: Path) -> dict:
     if not path.is_file():
         raise WeightsError(f'weights file {path} not found (shipped files are in {WEIGHTS_DIR}; '
                            '`curla vae rebuild` recreates them)')
-    payload = torch.load(path, map_location='cpu', weights_only=True)
+    try:
+        payload = torch.load(path, map_location='cpu', weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - truncated, corrupted or unsafe: one clear error
+        raise WeightsError(f'cannot read weights file {path}: {type(exc).__name__}: '
+                           f'{str(exc).splitlines()[0]}') from None
     if not isinstance(payload, dict) or payload.get('format') != FORMAT:
         raise WeightsError(f'{path} is not a {FORMAT} file (expected a dict with format={FORMAT})')
     return payload
