@@ -111,3 +111,31 @@ def test_train_seed_seeds_the_agent_over_the_graph(tiny_train, tmp_path):
     # test_eval_cli.test_the_episode_seed_alone_does_not_change_an_empty_road).
     for a, b in zip(stage1[1], stage1[2], strict=True):
         assert a['laps'] != b['laps'] and a['episode_return'] != b['episode_return']
+
+
+def test_both_evaluation_actions_through_the_graph_equal_in_process(tiny_train, tmp_path):
+    """The trainer node hands each pass's action to the agent node, as run_episode does."""
+    from curla_trainer import launch
+    from curla_trainer.metrics import read_records
+
+    base = launch.load_yaml(launch.DEFAULT_PARAMS)
+    trainer = launch.node_params(base, 'curla_trainer')
+    trainer['eval_actions'] = ['mean', 'expected']
+    params_file = tmp_path / 'both.yaml'
+    params_file.write_text(yaml.safe_dump(base))
+    twin = tmp_path / 'inprocess'
+    tiny_train(twin, seed=3, base=base, total_steps=80, max_episode_steps=40, eval_every=1)
+    out = _curla('train', '--run', 'both', '--seed', 3, '--total-steps', 80,
+                 '--max-episode-steps', 40, '--eval-every', 1, '--no-bag', '--params',
+                 params_file, cwd=tmp_path)
+    assert out.returncode == 0, out.stdout + out.stderr
+    run = tmp_path / 'runs' / 'both'
+    rows = [{**r.as_row(), 'wall_time_s': None} for r in read_records(run / 'metrics.csv')]
+    evals = [r for r in rows if r['eval']]
+    assert [r['eval_action'] for r in evals] == ['mean', 'expected'] * 2
+    # the same seed, two actions: the passes drive differently
+    assert evals[0]['seed'] == evals[1]['seed']
+    assert evals[0]['episode_return'] != evals[1]['episode_return']
+    if not _restarts(run):
+        assert rows == [{**r.as_row(), 'wall_time_s': None}
+                        for r in read_records(twin / 'metrics.csv')]

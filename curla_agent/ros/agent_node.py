@@ -60,6 +60,9 @@ class AgentNode(Node):
     def __init__(self, **kwargs):
         super().__init__('curla_agent', **kwargs)
         self.declare_parameter('mode', AgentMode.TRAIN.value)
+        # How evaluation acts: '' = the policy's eval_expected_action, else expected | mean
+        # (the trainer sets it with `mode` for each evaluation pass).
+        self.declare_parameter('eval_action', '')
         self.declare_parameter('checkpoint_dir', '')
         self.declare_parameter('load_on_start', False)
         self.declare_parameter('policy_file', '')
@@ -231,12 +234,20 @@ class AgentNode(Node):
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         mode = None
+        eval_action = self.get_parameter('eval_action').value
         for param in params:
             if param.name == 'mode':
                 try:
                     mode = AgentMode.from_name(param.value)
                 except CurlaAgentError as exc:
                     return SetParametersResult(successful=False, reason=str(exc))
+            elif param.name == 'eval_action':
+                if param.value not in ('', 'expected', 'mean'):
+                    return SetParametersResult(
+                        successful=False, reason=f"eval_action must be '', 'expected' or "
+                                                 f"'mean', got {param.value!r}")
+                eval_action = param.value
+                mode = mode or self.agent.mode
             elif param.name in FIXED_PARAMS:
                 return SetParametersResult(
                     successful=False,
@@ -251,8 +262,10 @@ class AgentNode(Node):
             if param.name == 'reward_timeout_s':
                 self.join.timeout_s = float(param.value)
         if mode is not None:
-            self.agent.set_mode(mode)
-            self.get_logger().info(f'mode -> {mode.value}')
+            self.agent.set_mode(mode, eval_action=eval_action)
+            self.get_logger().info(f'mode -> {mode.value}'
+                                   + (f' ({self.agent.eval_action})'
+                                      if mode is AgentMode.EVAL else ''))
         return SetParametersResult(successful=True)
 
     def destroy_node(self):

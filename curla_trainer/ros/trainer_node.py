@@ -88,7 +88,7 @@ class TrainerNode(Node):
         problem = seconds_problem('stall_timeout_s', p['stall_timeout_s'])
         if problem:
             raise ConfigError(problem)
-        config = trainer_config(p)
+        config = trainer_config(p, switches_eval_action=True)  # sets the agent's eval_action
         length = get_track(p['track']).length
         run_dir = p['run_dir'] or None
         if p['resume']:
@@ -177,7 +177,8 @@ class TrainerNode(Node):
         sim = [Parameter('seed', value=int(plan.seed)), Parameter('traffic', value=plan.traffic),
                Parameter('start_s', value=float(plan.start_s)),
                Parameter('eval', value=bool(plan.eval))]
-        mode = [Parameter('mode', value='eval' if plan.eval else 'train')]
+        mode = [Parameter('mode', value='eval' if plan.eval else 'train'),
+                Parameter('eval_action', value=plan.eval_action or '')]
         self._pending = 2
         for client, params in ((self._sim_params, sim), (self._agent_params, mode)):
             client.set_parameters(params).add_done_callback(self._on_configured)
