@@ -4,7 +4,6 @@ The same cores as the graph, called in the graph's order (sim -> encoder -> trai
 agent -> sim), so it is the reference the graph is measured and checked against.
 """
 
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -156,11 +155,10 @@ class BestEval:
         """Remember `record` (call after writing best.pt)."""
         import json
 
+        from curla_sim.files import atomic_write_text
+
         self.laps, self.speed = record.laps, record.avg_speed_kmh
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_suffix('.tmp')
-        tmp.write_text(json.dumps(record.as_row(), indent=2))
-        os.replace(tmp, self.path)
+        atomic_write_text(self.path, json.dumps(record.as_row(), indent=2))
 
 
 def train(params: dict, run_dir: Path, resume: bool = False,

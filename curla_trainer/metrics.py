@@ -12,6 +12,7 @@ import os
 from dataclasses import fields
 from pathlib import Path
 
+from curla_sim.files import atomic_write_text
 from curla_trainer.episode import EpisodeRecord
 from curla_trainer.errors import CurlaTrainerError
 
@@ -154,9 +155,7 @@ def truncate_after(path: str | os.PathLike, episodes_done: int) -> int:
     keep = [r for r in records if r.episode < episodes_done]
     if len(keep) == len(records) and path.read_bytes().endswith(b'\n'):
         return 0
-    tmp = path.with_suffix('.csv.tmp')
-    tmp.write_text(','.join(COLUMNS) + '\n' + ''.join(_row_text(r) for r in keep))
-    os.replace(tmp, path)
+    atomic_write_text(path, ','.join(COLUMNS) + '\n' + ''.join(_row_text(r) for r in keep))
     return len(records) - len(keep)
 
 

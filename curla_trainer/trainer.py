@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
+from curla_sim.files import atomic_write_text
 from curla_trainer.curriculum import (
     Curriculum,
     CurriculumConfig,
@@ -182,12 +183,6 @@ class SettleGate:
         return self.opened
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + '.tmp')
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 class TrainerCore:
     """Curriculum + episode rules + reward + metrics for one run."""
 
@@ -302,7 +297,7 @@ class TrainerCore:
         if self.run_dir is None:
             return None
         path = self.run_dir / STATE_FILE
-        _atomic_write(path, self.curriculum.to_json())
+        atomic_write_text(path, self.curriculum.to_json())
         return path
 
     def summary(self, record: EpisodeRecord, sim_episode: int | None = None) -> str:

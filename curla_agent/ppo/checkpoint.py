@@ -1,12 +1,12 @@
 """Checkpoint files: written atomically, read back with `torch.load(weights_only=True)`."""
 
 import os
-import tempfile
 from pathlib import Path
 
 import torch
 
 from curla_agent.errors import CheckpointError
+from curla_sim.files import atomic_open
 
 
 def save_checkpoint(path: str | os.PathLike, state: dict) -> Path:
@@ -15,19 +15,9 @@ def save_checkpoint(path: str | os.PathLike, state: dict) -> Path:
     The file is written next to its destination and moved over it with os.replace, so a
     crash mid-write leaves the previous checkpoint intact, never a truncated one.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', suffix='.tmp', dir=path.parent)
-    try:
-        with os.fdopen(fd, 'wb') as f:
-            torch.save(state, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    with atomic_open(path) as f:
+        torch.save(state, f)
+    return Path(path)
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict:

@@ -19,13 +19,13 @@ Extra keys in meta.json (track, seed, collection settings, progress) are kept as
 """
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from curla_agent.errors import CurlaAgentError
+from curla_sim.files import atomic_write_text
 
 FORMAT = 'curla-vae-dataset'
 VERSION = 1
@@ -49,10 +49,7 @@ class Split:
 
 def write_json_atomic(path: Path, values: dict) -> None:
     """Write JSON to path via a temporary file and os.replace (never a half-written file)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + '.tmp')
-    tmp.write_text(json.dumps(values, indent=2, sort_keys=True) + '\n')
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(values, indent=2, sort_keys=True) + '\n')
 
 
 def read_meta(root: Path) -> dict:

@@ -15,7 +15,6 @@ at the next epoch with the same epoch and step counters.
 
 import json
 import math
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +33,7 @@ from curla_agent.vae.loss import (
     negative_elbo,
 )
 from curla_agent.vae.model import VAE, to_input
+from curla_sim.files import atomic_open
 
 # Settings a resumed run may change (how long / how hard to train, not what is trained).
 _RESUMABLE_CHANGES = ('max_epochs', 'patience', 'min_delta', 'num_threads')
@@ -59,10 +59,8 @@ class TrainResult:
 
 def save_atomic(obj, path: Path) -> None:
     """torch.save to a temporary file in the same directory, then os.replace."""
-    path = Path(path)
-    tmp = path.with_name(path.name + '.tmp')
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    with atomic_open(path) as f:
+        torch.save(obj, f)
 
 
 def batch_loss(model: VAE, images: np.ndarray, seg: np.ndarray, cfg: VAEConfig,

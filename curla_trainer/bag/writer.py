@@ -18,6 +18,7 @@ import yaml
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
+from curla_sim.files import atomic_write_text
 from curla_trainer.bag.msgdef import message_definition, type_hash
 from curla_trainer.errors import CurlaTrainerError
 
@@ -276,9 +277,8 @@ class BagWriter:
 
     def write_metadata(self) -> None:
         """Write metadata.yaml atomically (a reader never sees half a file)."""
-        tmp = self.directory / 'metadata.yaml.tmp'
-        tmp.write_text(yaml.safe_dump(self.metadata(), sort_keys=False))
-        tmp.replace(self.directory / 'metadata.yaml')
+        atomic_write_text(self.directory / 'metadata.yaml',
+                          yaml.safe_dump(self.metadata(), sort_keys=False))
 
     def close(self) -> None:
         """Write the summary (indexes, statistics) and the final metadata.yaml."""
