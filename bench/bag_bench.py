@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from curla_sim.ros import topics
-from curla_trainer.bag import BagWriter  # noqa: E402
-from curla_trainer.bag.analyze import analyze_bag  # noqa: E402
-from curla_trainer.bag.info import bag_info  # noqa: E402
+from curla_trainer.bag import BagWriter
+from curla_trainer.bag.analyze import analyze_bag
+from curla_trainer.bag.info import bag_info
 from curla_trainer.bag.synthetic import clock, encode, image, joint_state
 
 

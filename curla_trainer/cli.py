@@ -48,7 +48,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print('interrupted', file=sys.stderr)
         return 130
-    except Exception as exc:  # noqa: BLE001 - project errors become one line, others re-raise
+    except Exception as exc:  # project errors become one line, others re-raise
         if type(exc).__module__.split('.')[0] not in _PROJECT_PACKAGES:
             raise
         print(f'curla {args.command}: error: {exc}', file=sys.stderr)

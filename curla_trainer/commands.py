@@ -138,7 +138,7 @@ def _train(args) -> int:
         try:
             figures = plot_runs([load_run(run_dir)], run_dir / 'figures')
             print(f'curla train: figures in {run_dir / "figures"} ({len(figures)} PNGs)')
-        except Exception as exc:  # noqa: BLE001 - figures must not hide the run's result
+        except Exception as exc:  # figures must not hide the run's result
             print(f'curla train: could not draw figures: {exc}')
     print(f'curla train: results in {run_dir}' + (f' and {bag_dir}' if bag_dir else ''))
     return code
@@ -192,7 +192,7 @@ def _eval(args) -> int:
     try:
         source = evaluate.resolve_agent(args.agent, args.checkpoint)
         evaluate.eval_params(source, args.episodes, args.track, args.traffic, args.action)
-    except Exception as exc:  # noqa: BLE001 - a bad --agent or --track is a usage error: 2
+    except Exception as exc:  # a bad --agent or --track is a usage error: 2
         return _usage_error('eval', exc)
     echo = (lambda line: print(line, file=sys.stderr, flush=True)) if args.json else print
     records = evaluate.evaluate(source, args.episodes, args.track, args.traffic, args.action,
@@ -258,7 +258,7 @@ def _drive(args) -> int:
         params = evaluate.eval_params(source, args.episodes, args.track, args.traffic,
                                       args.action, args.seed, args.laps,
                                       args.max_episode_steps)
-    except Exception as exc:  # noqa: BLE001 - a bad --agent is a usage error: exit 2
+    except Exception as exc:  # a bad --agent is a usage error: exit 2
         return _usage_error('drive', exc)
     name = f'drive-{datetime.datetime.now():%Y%m%d-%H%M%S}'
     run_dir = Path(args.out) if args.out else Path('runs') / name

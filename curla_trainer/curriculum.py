@@ -312,13 +312,13 @@ class StartPoints:
             return s
         return s % self.track_length_m
 
-    def start_for(self, eval: bool) -> float:  # noqa: A002 - mirrors the plan field
+    def start_for(self, eval: bool) -> float:  # mirrors the plan field
         """Where the next episode starts (wrapped), without starting it."""
         if eval or self.policy is StartPolicy.LAP_START:
             return 0.0
         return self._wrap(self.checkpoint_s)
 
-    def begin_episode(self, eval: bool) -> float:  # noqa: A002
+    def begin_episode(self, eval: bool) -> float:
         """Start an episode; returns its start_s."""
         self._training = not eval
         self._episode_start_s = 0.0 if eval else self.checkpoint_s
@@ -488,7 +488,7 @@ class Curriculum:
         """Feed a step's laps (moves the training checkpoint; no-op in evaluation)."""
         self.state.checkpoint_s = self.starts.observe(laps)
 
-    def report(self, episode: int, eval: bool, laps: float,  # noqa: A002
+    def report(self, episode: int, eval: bool, laps: float,
                steps: int = 0) -> None:
         """Count a finished episode (pass the record's episode, eval, laps and steps)."""
         plan = self.next_episode()
@@ -613,7 +613,7 @@ class EvalSchedule(Curriculum):
             start_policy=StartPolicy.LAP_START, eval_action=self.action,
         )
 
-    def report(self, episode: int, eval: bool, laps: float,  # noqa: A002
+    def report(self, episode: int, eval: bool, laps: float,
                steps: int = 0) -> None:
         """Count a finished evaluation episode."""
         plan = self.next_episode()

@@ -348,7 +348,7 @@ class EpisodeTracker:
         train_episode: int,
         agent: str,
         stage: int,
-        eval: bool,  # noqa: A002 - the record's field name
+        eval: bool,  # the record's field name
         seed: int,
         traffic: int,
         start_s: float,

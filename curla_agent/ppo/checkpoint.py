@@ -27,5 +27,5 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
         raise CheckpointError(f'no checkpoint at {path}; save one first or give an existing file')
     try:
         return torch.load(path, map_location='cpu', weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file becomes one clear error
+    except Exception as exc:  # any unreadable file becomes one clear error
         raise CheckpointError(f'cannot read checkpoint {path}: {exc}') from exc

@@ -61,7 +61,7 @@ def read(path: Path) -> dict:
                            '`curla vae rebuild` recreates them)')
     try:
         payload = torch.load(path, map_location='cpu', weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - truncated, corrupted or unsafe: one clear error
+    except Exception as exc:  # truncated, corrupted or unsafe: one clear error
         raise WeightsError(f'cannot read weights file {path}: {type(exc).__name__}: '
                            f'{str(exc).splitlines()[0]}') from None
     if not isinstance(payload, dict) or payload.get('format') != FORMAT:

@@ -178,7 +178,7 @@ class BagReader:
                             break
                 except InvalidMagic as exc:
                     raise BagError(f'{file} is not a complete MCAP file: {exc}') from None
-                except Exception as exc:  # noqa: BLE001 - mcap, struct, zstd and lz4 errors
+                except Exception as exc:  # mcap, struct, zstd and lz4 errors
                     at_end = handle.tell() >= size
                     if not complete and at_end:
                         # the writer was killed: the last record is cut short

@@ -124,7 +124,7 @@ class BagWriter:
             )
         self.directory.mkdir(parents=True, exist_ok=True)
         self.file_name = f'{self.directory.name}_{len(self._earlier)}.mcap'
-        self._file = open(self.directory / self.file_name, 'wb')  # noqa: SIM115
+        self._file = open(self.directory / self.file_name, 'wb')
         compression = {
             Compression.ZSTD: CompressionType.ZSTD,
             Compression.LZ4: CompressionType.LZ4,
