@@ -7,6 +7,7 @@ come here: `train` and `graph` (the trainer side), `bag` (the recording side).
 
 import argparse
 
+from curla_trainer.metrics import METRICS_FILE
 from curla_trainer.study_commands import _register_study
 
 
@@ -105,7 +106,7 @@ def _train(args) -> int:
         agent = args.agent or 'curla'
         name = args.run or f'{agent}-{datetime.datetime.now():%Y%m%d-%H%M%S}'
         run_dir = Path(args.runs_dir) / name
-        if (run_dir / 'metrics.csv').exists():
+        if (run_dir / METRICS_FILE).exists():
             raise ConfigError(f'{run_dir} already holds a run; use --resume {run_dir} or '
                               'another --run name')
         base = launch.load_yaml(args.params or launch.DEFAULT_PARAMS)
@@ -132,7 +133,7 @@ def _train(args) -> int:
                      echo=lambda line: print(line, flush=True))
     else:
         code = launch.run_graph(params, run_dir, pin=not args.no_pin)
-    if (run_dir / 'metrics.csv').exists():
+    if (run_dir / METRICS_FILE).exists():
         from curla_trainer.plots import load_run, plot_runs
 
         try:
@@ -262,7 +263,7 @@ def _drive(args) -> int:
         return _usage_error('drive', exc)
     name = f'drive-{datetime.datetime.now():%Y%m%d-%H%M%S}'
     run_dir = Path(args.out) if args.out else Path('runs') / name
-    if (run_dir / 'metrics.csv').exists():
+    if (run_dir / METRICS_FILE).exists():
         return _usage_error('drive', ConfigError(f'{run_dir} already holds a run'))
     bag_dir = None if args.no_bag else Path(args.bag) if args.bag else Path('bags') / name
     gif = None if args.gif is None else Path(args.gif or run_dir / 'drive.gif')
@@ -279,10 +280,10 @@ def _drive(args) -> int:
          f'of {args.laps:g} lap(s) -> {run_dir}' + (f', bag {bag_dir}' if bag_dir else ''))
     code = launch.run_graph(params, run_dir, pin=not args.no_pin,
                             echo=lambda line: launch.progress_filter(line) and echo(line.rstrip()))
-    if code != 0 or not (run_dir / 'metrics.csv').exists():
+    if code != 0 or not (run_dir / METRICS_FILE).exists():
         echo(f'curla drive: the graph exited with {code}; see {run_dir / "logs"}')
         return code or 1
-    summary = evaluate.summarize(read_records(run_dir / 'metrics.csv'),
+    summary = evaluate.summarize(read_records(run_dir / METRICS_FILE),
                                  **_context(args, source), bag=str(bag_dir) if bag_dir else None)
     evaluate.write_summary(summary, run_dir / 'summary.json')
     if gif:

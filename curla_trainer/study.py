@@ -54,6 +54,7 @@ import numpy as np
 from curla_trainer.curriculum import AGENTS, PAPER_SWITCH_FRACTION
 from curla_trainer.episode import EpisodeRecord
 from curla_trainer.errors import ConfigError, CurlaTrainerError
+from curla_trainer.metrics import METRICS_FILE
 
 AGENT_ORDER = ('sca', 'onefold', 'curla')
 """Table and legend order: the paper's baseline, then One-Fold CL, then CuRLA."""
@@ -70,7 +71,7 @@ BOOTSTRAP_SEED = 20_240_613
 CI_LEVEL = 0.95
 IQM_MIN_SEEDS = 5
 ARMS_FILE = Path(__file__).resolve().parent / 'config' / 'arms.yaml'
-FILES = ('metrics.csv', 'config.json', 'params.yaml', 'final_eval.json')
+FILES = (METRICS_FILE, 'config.json', 'params.yaml', 'final_eval.json')
 """What a seed directory of the study holds (no bags, no checkpoints)."""
 FINAL_EVAL_FILE = 'final_eval.json'
 
@@ -315,7 +316,7 @@ def run(agent: str, seed: int, total_steps: int, arm: str = 'paper',
         if old_budget != total_steps:
             echo(f'curla study: budget {old_budget} -> {total_steps} steps')
     else:
-        stale = [p for p in (run_dir / 'metrics.csv', run_dir / 'tb', run_dir / 'checkpoints')
+        stale = [p for p in (run_dir / METRICS_FILE, run_dir / 'tb', run_dir / 'checkpoints')
                  if p.exists()]
         if stale:
             # Stopped before its first checkpoint: nothing to resume, and metrics.csv

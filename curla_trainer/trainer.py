@@ -30,11 +30,10 @@ from curla_trainer.episode import (
     step_status,
 )
 from curla_trainer.errors import ConfigError
-from curla_trainer.metrics import MetricsWriter, TensorBoardLogger, truncate_after
+from curla_trainer.metrics import METRICS_FILE, MetricsWriter, TensorBoardLogger, truncate_after
 from curla_trainer.rewards import DEFAULT_CONFIG, RewardConfig
 
 STATE_FILE = 'trainer_state.json'
-METRICS_FILE = 'metrics.csv'
 
 
 @dataclass(frozen=True)

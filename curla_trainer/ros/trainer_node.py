@@ -117,6 +117,7 @@ class TrainerNode(Node):
         self._ep_wall = time.monotonic()
         self._start_gate = SettleGate(self.p['settle_s'])
         self._rewards_sent = self._summaries_sent = 0
+        self._plan = None
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.2, self._watchdog, clock=steady)
         self.add_on_set_parameters_callback(self._on_set_parameters)
