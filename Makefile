@@ -21,7 +21,8 @@ STAMP := $(shell date +%Y%m%d-%H%M%S)
 # graph (bag and chase-view GIF under runs/drive-$(STAMP)/ and bags/drive-$(STAMP)/).
 run: install
 	$(VENV)/bin/curla train --preset quick --run quick-$(STAMP)
-	$(VENV)/bin/curla drive --agent pretrained --laps 1 --gif --out runs/drive-$(STAMP) \
+	$(VENV)/bin/curla drive --agent pretrained --laps 1 --gif --gif-start 40 \
+		--out runs/drive-$(STAMP) \
 		--bag bags/drive-$(STAMP)
 
 test: install

@@ -239,6 +239,8 @@ def _register_drive(subparsers) -> None:
                              'RUN_DIR/drive.gif)')
     parser.add_argument('--gif-seconds', type=float, default=20.0,
                         help='sim seconds of the clip (default 20)')
+    parser.add_argument('--gif-start', type=float, default=0.0,
+                        help='sim seconds into episode 0 where the clip starts (default 0)')
     parser.add_argument('--out', metavar='DIR', help='run directory (default runs/drive-TIME)')
     parser.add_argument('--no-pin', action='store_true', help='do not pin nodes to CPUs')
     parser.set_defaults(handler=_drive)
@@ -290,7 +292,8 @@ def _drive(args) -> int:
         from curla_trainer.bag.export import export_episode
 
         result = export_episode(bag_dir, 0, gif, scale=1, chase_only=True,
-                                max_seconds=args.gif_seconds, stride=2)
+                                max_seconds=args.gif_seconds, stride=2,
+                                start_seconds=args.gif_start)
         summary['gif'] = str(result.path)
         echo(f'curla drive: {result.frames} frames at {result.fps:.0f} fps in {result.path}')
     print(json.dumps(summary) if args.json else 'curla drive: ' + evaluate.summary_text(summary))

@@ -74,12 +74,13 @@ def _overlay(image, text: str):
 
 def export_episode(path, episode: int, out, fps: float = 0.0, scale: int = 3,
                    overlay: bool = True, chase_only: bool = False,
-                   max_seconds: float = 0.0, stride: int = 1) -> ExportResult:
+                   max_seconds: float = 0.0, stride: int = 1,
+                   start_seconds: float = 0.0) -> ExportResult:
     """Write episode `episode`'s frames to `out` (.gif or .mp4).
 
-    `chase_only` shows the chase view alone (when the bag has it), `max_seconds` keeps
-    the first that many sim seconds (0 = all) and `stride` every stride-th frame: a short
-    clip for a README.
+    `chase_only` shows the chase view alone (when the bag has it), `start_seconds` skips
+    that many sim seconds of the episode, `max_seconds` keeps that many from there (0 =
+    all) and `stride` every stride-th frame: a short clip for a README.
     """
     from PIL import Image
 
@@ -104,6 +105,7 @@ def export_episode(path, episode: int, out, fps: float = 0.0, scale: int = 3,
         total += s.reward.get('reward', 0.0) if s.reward.get('step', 1.0) else 0.0
         info[s.stamp_ns] = (s.status, s.reward, total)
     lo, hi = group[0].stamp_ns, group[-1].stamp_ns
+    lo = min(hi, lo + int(start_seconds * 1e9))
     if max_seconds > 0:
         hi = min(hi, lo + int(max_seconds * 1e9))
     if stride < 1:
