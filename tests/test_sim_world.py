@@ -108,6 +108,38 @@ def test_nan_and_out_of_range_controls_are_sanitized():
     assert Control(0.5, 0.5).sanitized() == (Control(0.5, 0.5, 0.0), False)
 
 
+def _drive(world, render_between: bool):
+    res = world.reset(EpisodeConfig(traffic=6, seed=3))
+    drv = ScriptedDriver(world.track, target_kmh=50.0)
+    out = []
+    for _ in range(30):
+        if render_between:
+            world.render_chase(96, 54)
+            world.render_camera_only()
+        res = world.step(drv.act(res.status))
+        out.append(res)
+    return out
+
+
+def test_rendering_between_steps_leaves_the_next_observation_bit_identical(world, monkeypatch):
+    plain = _drive(world, render_between=False)
+    rendered = _drive(world, render_between=True)
+    for a, b in zip(plain, rendered, strict=True):
+        assert np.array_equal(a.image, b.image)
+        assert np.array_equal(a.segmentation, b.segmentation)
+        assert np.array_equal(a.collision_impulse, b.collision_impulse)
+        assert a.step == b.step and a.status == b.status
+    # Rendering reads only the pose: it never projects onto the track, whose hint the
+    # next step's projection starts from.
+    calls = []
+    project = type(world.track).project
+    monkeypatch.setattr(type(world.track), 'project',
+                        lambda *a: calls.append(a) or project(*a))
+    world.render_chase(96, 54)
+    world.render_camera_only()
+    assert calls == []
+
+
 def test_rear_ending_a_stopped_car_reports_its_impulse_and_id(world):
     res = world.reset(EpisodeConfig(traffic=1, seed=0))
     tr = world._traffic
