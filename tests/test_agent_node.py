@@ -1,10 +1,6 @@
-import time
-
 import numpy as np
 import pytest
-import rclpy
 import torch
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image, JointState
 from std_srvs.srv import Trigger
@@ -18,44 +14,25 @@ Z = 64
 
 
 @pytest.fixture
-def graph(tmp_path):
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    nodes = []
-    try:
-        agent = AgentNode(context=ctx, parameter_overrides=[
-            Parameter('horizon', value=4), Parameter('batch_size', value=4),
-            Parameter('checkpoint_dir', value=str(tmp_path)),
-            Parameter('tensorboard_dir', value=str(tmp_path / 'tb')),
-        ])
-        peer = rclpy.create_node('peer', context=ctx)
-        nodes += [agent, peer]
-        ex = SingleThreadedExecutor(context=ctx)
-        ex.add_node(agent)
-        ex.add_node(peer)
-        got = {'control': [], 'metrics': []}
-        peer.create_subscription(JointState, topics.CONTROL,
-                                 lambda m: got['control'].append(m), LOCKSTEP_QOS)
-        peer.create_subscription(JointState, topics.AGENT_METRICS,
-                                 lambda m: got['metrics'].append(m), 10)
-        pubs = {
-            'latent': peer.create_publisher(Image, topics.LATENT, LOCKSTEP_QOS),
-            'status': peer.create_publisher(JointState, topics.STATUS, LOCKSTEP_QOS),
-            'reward': peer.create_publisher(JointState, topics.REWARD, LOCKSTEP_QOS),
-        }
-        spin(ex, lambda: all(p.get_subscription_count() > 0 for p in pubs.values()))
-        yield agent, peer, ex, pubs, got
-    finally:
-        for node in nodes:
-            node.destroy_node()
-        rclpy.shutdown(context=ctx)
-
-
-def spin(ex, until, timeout=5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end and not until():
-        ex.spin_once(timeout_sec=0.02)
-    return until()
+def graph(ros, tmp_path):
+    agent = ros.add(AgentNode(context=ros.context, parameter_overrides=[
+        Parameter('horizon', value=4), Parameter('batch_size', value=4),
+        Parameter('checkpoint_dir', value=str(tmp_path)),
+        Parameter('tensorboard_dir', value=str(tmp_path / 'tb')),
+    ]))
+    peer = ros.node('peer')
+    got = {'control': [], 'metrics': []}
+    peer.create_subscription(JointState, topics.CONTROL,
+                             lambda m: got['control'].append(m), LOCKSTEP_QOS)
+    peer.create_subscription(JointState, topics.AGENT_METRICS,
+                             lambda m: got['metrics'].append(m), 10)
+    pubs = {
+        'latent': peer.create_publisher(Image, topics.LATENT, LOCKSTEP_QOS),
+        'status': peer.create_publisher(JointState, topics.STATUS, LOCKSTEP_QOS),
+        'reward': peer.create_publisher(JointState, topics.REWARD, LOCKSTEP_QOS),
+    }
+    ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()))
+    return agent, peer, ros, pubs, got
 
 
 def send(pubs, ns, step, reward, done=0.0, latent=None, reward_step=None):
@@ -77,18 +54,18 @@ def send(pubs, ns, step, reward, done=0.0, latent=None, reward_step=None):
 
 @pytest.mark.node
 def test_control_same_stamp_and_horizon_update(graph, tmp_path):
-    agent, _peer, ex, pubs, got = graph
+    agent, _peer, ros, pubs, got = graph
     for k in range(5):
         ns = 1_000_000_000 + k * 50_000_000
         send(pubs, ns, k, reward=1.0)
-        assert spin(ex, lambda k=k: len(got['control']) == k + 1)
+        assert ros.spin_until(lambda k=k: len(got['control']) == k + 1)
         msg = got['control'][-1]
         assert ns_from_stamp(msg.header.stamp) == ns
         assert list(msg.name) == list(topics.CONTROL_FIELDS)
         steer, throttle = msg.position
         assert -1.0 <= steer <= 1.0 and 0.0 <= throttle <= 1.0
     # steps 1..4 completed 4 transitions = one horizon -> one update, published
-    assert spin(ex, lambda: len(got['metrics']) == 1)
+    assert ros.spin_until(lambda: len(got['metrics']) == 1)
     metrics = dict(zip(got['metrics'][0].name, got['metrics'][0].position, strict=True))
     assert metrics['n_updates'] == 1.0 and metrics['rollout_len'] == 4.0
     assert set(metrics) == set(topics.AGENT_METRICS_FIELDS)
@@ -97,19 +74,19 @@ def test_control_same_stamp_and_horizon_update(graph, tmp_path):
 
 @pytest.mark.node
 def test_done_step_publishes_nothing(graph):
-    _agent, _peer, ex, pubs, got = graph
+    _agent, _peer, ros, pubs, got = graph
     send(pubs, 10, 0, reward=0.0)
-    assert spin(ex, lambda: len(got['control']) == 1)
+    assert ros.spin_until(lambda: len(got['control']) == 1)
     send(pubs, 20, 1, reward=-10.0, done=1.0)
-    spin(ex, lambda: False, timeout=0.4)
+    ros.spin_for(0.4)
     assert len(got['control']) == 1
 
 
 @pytest.mark.node
 def test_bad_input_is_dropped_and_the_real_parts_complete_the_step(graph):
-    agent, _peer, ex, pubs, got = graph
+    agent, _peer, ros, pubs, got = graph
     send(pubs, 10, 0, reward=0.0)
-    assert spin(ex, lambda: len(got['control']) == 1)
+    assert ros.spin_until(lambda: len(got['control']) == 1)
     # Malformed parts stamped like step 1: none may complete the step or replace a real part.
     stamp = stamp_from_ns(20)
     for latent in (np.full(Z, np.nan, np.float32), np.zeros(Z - 1, np.float32)):
@@ -122,31 +99,31 @@ def test_bad_input_is_dropped_and_the_real_parts_complete_the_step(graph):
     pubs['status'].publish(named_values(stamp, no_speed))
     pubs['reward'].publish(named_values(stamp, dict(reward=float('nan'), done=0.0,
                                                     truncated=0.0, episode=0.0, step=1.0)))
-    assert spin(ex, lambda: agent.drops.total == 4)
+    assert ros.spin_until(lambda: agent.drops.total == 4)
     assert agent.drops.counts == {'latent not finite': 1, 'latent wrong size': 1,
                                   'status missing fields': 1, 'reward not finite': 1}
-    spin(ex, lambda: False, timeout=0.3)
+    ros.spin_for(0.3)
     assert len(got['control']) == 1
     send(pubs, 20, 1, reward=1.0)
-    assert spin(ex, lambda: len(got['control']) == 2)
+    assert ros.spin_until(lambda: len(got['control']) == 2)
     assert len(agent.agent.learner.buffer) == 1  # step 0 -> 1, with the real parts
     # Replays of step 1 (stamp already handled) and a stale step 0 change nothing.
     send(pubs, 20, 1, reward=1.0)
     send(pubs, 10, 0, reward=0.0)
-    assert spin(ex, lambda: agent.drops.counts.get('latent stale stamp') == 1)
+    assert ros.spin_until(lambda: agent.drops.counts.get('latent stale stamp') == 1)
     assert agent.drops.counts['status duplicate'] == 1 and agent.drops.counts[
         'reward duplicate'] == 1
     assert len(got['control']) == 2 and len(agent.agent.learner.buffer) == 1
     # A reward that names another step is not used: the transition into step 2 is dropped.
     send(pubs, 30, 2, reward=1.0, reward_step=5)
-    assert spin(ex, lambda: len(got['control']) == 3)
+    assert ros.spin_until(lambda: len(got['control']) == 3)
     assert agent.drops.counts['reward mismatch'] == 1
     assert len(agent.agent.learner.buffer) == 1 and 'reward missing' in agent.agent.last.warning
 
 
 @pytest.mark.node
 def test_mode_parameter_and_services(graph, tmp_path):
-    agent, peer, ex, _pubs, _got = graph
+    agent, peer, ros, _pubs, _got = graph
     result = agent.set_parameters([Parameter('mode', value='explore')])[0]
     assert not result.successful and "'train', 'eval'" in result.reason
     assert not agent.set_parameters([Parameter('horizon', value=8)])[0].successful
@@ -161,19 +138,19 @@ def test_mode_parameter_and_services(graph, tmp_path):
     assert agent.agent.mode.value == 'eval'
     for name in (topics.AGENT_SAVE, topics.AGENT_LOAD):
         client = peer.create_client(Trigger, name)
-        assert spin(ex, client.service_is_ready)
+        assert ros.spin_until(client.service_is_ready)
         future = client.call_async(Trigger.Request())
-        assert spin(ex, future.done)
+        assert ros.spin_until(future.done)
         assert future.result().success, future.result().message
     assert (tmp_path / 'agent.pt').is_file()
 
 
 @pytest.mark.node
 def test_missing_reward_times_out_and_acts(graph):
-    agent, _peer, ex, pubs, got = graph
+    agent, _peer, ros, pubs, got = graph
     assert agent.set_parameters([Parameter('reward_timeout_s', value=0.3)])[0].successful
     send(pubs, 10, 0, reward=0.0)
-    assert spin(ex, lambda: len(got['control']) == 1)
+    assert ros.spin_until(lambda: len(got['control']) == 1)
     stamp = stamp_from_ns(20)
     img = Image()
     img.header.stamp = stamp
@@ -183,7 +160,7 @@ def test_missing_reward_times_out_and_acts(graph):
     status['step'] = 1.0
     pubs['status'].publish(named_values(stamp, status))
     pubs['latent'].publish(img)
-    assert spin(ex, lambda: len(got['control']) == 2, timeout=3.0)
+    assert ros.spin_until(lambda: len(got['control']) == 2, timeout=3.0)
     assert ns_from_stamp(got['control'][-1].header.stamp) == 20
     assert 'reward missing' in agent.agent.last.warning
     assert len(agent.agent.learner.buffer) == 0

@@ -65,15 +65,9 @@ class Wire:
     size mismatch'); the bytes a `raw=True` subscription receives are exact.
     """
 
-    def __init__(self):
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node('wire', context=self.ctx)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
+    def __init__(self, ros):
+        self.ros = ros
+        self.node = ros.node('wire')
         self.pubs = {}
         self.got = []
 
@@ -83,30 +77,17 @@ class Wire:
             topic = f'/wire_{cls.__name__.lower()}'
             self.node.create_subscription(cls, topic, self.got.append, 10, raw=True)
             self.pubs[cls] = self.node.create_publisher(cls, topic, 10)
-            deadline = time.monotonic() + 5
-            while self.pubs[cls].get_subscription_count() < 1 and time.monotonic() < deadline:
-                self.executor.spin_once(timeout_sec=0.02)
+            self.ros.spin_until(lambda: self.pubs[cls].get_subscription_count() >= 1)
         self.got.clear()
         self.pubs[cls].publish(msg)
-        deadline = time.monotonic() + 2
-        while not self.got and time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.02)
-        assert self.got, 'loopback message not received'
+        assert self.ros.spin_until(lambda: bool(self.got), timeout=2), \
+            'loopback message not received'
         return self.got[0]
-
-    def close(self):
-        import rclpy
-
-        rclpy.try_shutdown(context=self.ctx)
 
 
 @pytest.fixture
-def wire():
-    w = Wire()
-    try:
-        yield w
-    finally:
-        w.close()
+def wire(ros):
+    return Wire(ros)
 
 
 def _write_bag(directory, serialize):
@@ -260,9 +241,7 @@ def test_recording_policy():
 
 
 @pytest.mark.node
-def test_recorder_node_writes_received_bytes(tmp_path):
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+def test_recorder_node_writes_received_bytes(tmp_path, ros):
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import Image
     from std_msgs.msg import String
@@ -270,51 +249,35 @@ def test_recorder_node_writes_received_bytes(tmp_path):
     from curla_sim.ros.common import LATCHED_QOS, LOCKSTEP_QOS, stamp_from_ns
     from curla_trainer.ros.recorder import BagRecorder
 
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    try:
-        pub_node = rclpy.create_node('pub', context=ctx)
-        rec_node = rclpy.create_node('rec', context=ctx)
-        executor = SingleThreadedExecutor(context=ctx)
-        executor.add_node(pub_node)
-        executor.add_node(rec_node)
-        recorder = BagRecorder(
-            rec_node, tmp_path / 'rec',
-            [(topics.IMAGE, Image, LOCKSTEP_QOS), (topics.EPISODE, String, LATCHED_QOS)],
-            RecordingConfig(camera_every_train=2, camera_every_eval=1),
-        )
-        img_pub = pub_node.create_publisher(Image, topics.IMAGE, LOCKSTEP_QOS)
-        ep_pub = pub_node.create_publisher(String, topics.EPISODE, LATCHED_QOS)
-        deadline = time.monotonic() + 5
-        while img_pub.get_subscription_count() < 1 and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-        sent = []
+    pub_node = ros.node('pub')
+    rec_node = ros.node('rec')
+    recorder = BagRecorder(
+        rec_node, tmp_path / 'rec',
+        [(topics.IMAGE, Image, LOCKSTEP_QOS), (topics.EPISODE, String, LATCHED_QOS)],
+        RecordingConfig(camera_every_train=2, camera_every_eval=1),
+    )
+    img_pub = pub_node.create_publisher(Image, topics.IMAGE, LOCKSTEP_QOS)
+    ep_pub = pub_node.create_publisher(String, topics.EPISODE, LATCHED_QOS)
+    ros.spin_until(lambda: img_pub.get_subscription_count() >= 1)
+    sent = []
 
-        def publish(k, evaluation):
-            img = Image(height=1, width=2, encoding='mono8', step=2, data=bytes([k, k + 1]))
-            img.header.stamp = stamp_from_ns(1_000_000 * (k + 1))
-            img_pub.publish(img)
-            sent.append((evaluation, img, 1_000_000 * (k + 1)))
-            deadline = time.monotonic() + 2
-            count = recorder._frames.get(topics.IMAGE, 0)
-            while recorder._frames.get(topics.IMAGE, 0) == count and \
-                    time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.05)
+    def publish(k, evaluation):
+        img = Image(height=1, width=2, encoding='mono8', step=2, data=bytes([k, k + 1]))
+        img.header.stamp = stamp_from_ns(1_000_000 * (k + 1))
+        img_pub.publish(img)
+        sent.append((evaluation, img, 1_000_000 * (k + 1)))
+        count = recorder._frames.get(topics.IMAGE, 0)
+        ros.spin_until(lambda: recorder._frames.get(topics.IMAGE, 0) != count, timeout=2)
 
-        recorder.start_episode(evaluation=False)
-        for k in range(5):
-            publish(k, False)
-        recorder.start_episode(evaluation=True)
-        for k in range(5, 8):
-            publish(k, True)
-        ep_pub.publish(String(data='{"episode": 0}'))
-        deadline = time.monotonic() + 2
-        while recorder.writer._topics[topics.EPISODE].count == 0 and \
-                time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-        recorder.close()
-    finally:
-        rclpy.try_shutdown(context=ctx)
+    recorder.start_episode(evaluation=False)
+    for k in range(5):
+        publish(k, False)
+    recorder.start_episode(evaluation=True)
+    for k in range(5, 8):
+        publish(k, True)
+    ep_pub.publish(String(data='{"episode": 0}'))
+    ros.spin_until(lambda: recorder.writer._topics[topics.EPISODE].count > 0, timeout=2)
+    recorder.close()
 
     got = list(BagReader(tmp_path / 'rec').messages())
     images = [m for m in got if m.topic == topics.IMAGE]

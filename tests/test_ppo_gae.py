@@ -1,7 +1,10 @@
 import numpy as np
 import pytest
+import torch
 
-from curla_agent.ppo import compute_gae
+from curla_agent.ppo import PPOConfig, PPOLearner, compute_gae
+
+torch.set_num_threads(1)
 
 
 @pytest.mark.unit
@@ -60,3 +63,168 @@ def test_two_episodes_in_one_rollout():
 def test_shape_mismatch_raises():
     with pytest.raises(ValueError, match='one length'):
         compute_gae([1, 2], [1], [0, 0], 0.0, 0.9, 0.9)
+
+
+# --- GAE through the learner (the SB3 tests/test_gae.py way) --------------------------
+# A PPOLearner with a value function forced to V(s) = s_0 is pushed a known rollout; the
+# advantages and returns its update() hands to ppo_update are captured and compared with
+# numbers worked out by hand. gamma 0.5, lambda 0.5 (gamma * lambda = 0.25) and dyadic
+# inputs keep every figure exact in float32.
+#
+# Transitions t0..t3: V(s_t) = [2, 4, 2, 0], rewards [1, 2, 3, 1]; an episode ends after
+# t1 (its next state has V = 8); the rollout stops after t3 in mid-episode, at a state
+# with V = 6, which update() bootstraps: delta_3 = 1 + 0.5 * 6 - 0 = 4.
+#   t3: A = 4;                 t2: delta = 3 + 0.5 * 0 - 2 = 1, A = 1 + 0.25 * 4 = 2
+# Terminal end after t1 (done, no bootstrap, the chain is cut):
+#   t1: delta = 2 - 4 = -2;    t0: delta = 1 + 0.5 * 4 - 2 = 1, A = 1 + 0.25 * -2 = 0.5
+# Truncated end after t1 (the reward becomes 2 + 0.5 * V(s') = 2 + 0.5 * 8 = 6, done):
+#   t1: delta = 6 - 4 = 2;     t0: A = 1 + 0.25 * 2 = 1.5
+# Returns R = A + V.
+VALUES = [2.0, 4.0, 2.0, 0.0]
+REWARDS = [1.0, 2.0, 3.0, 1.0]
+TERMINAL_ADV = [0.5, -2.0, 2.0, 4.0]
+TERMINAL_RET = [2.5, 2.0, 4.0, 4.0]
+TRUNCATED_ADV = [1.5, 2.0, 2.0, 4.0]
+TRUNCATED_RET = [3.5, 6.0, 4.0, 4.0]
+
+GAE_CFG = PPOConfig(z_dim=4, n_measurements=3, pi_hidden=(8,), vf_hidden=(8,), horizon=4,
+                    batch_size=4, epochs=1, gamma=0.5, gae_lambda=0.5)
+
+
+def _obs(v):
+    """An observation whose value under `_value_is_first_input` is v (v >= 0)."""
+    return np.array([v, 0.0, 0.0, 0.0, 0.1, 0.5, 0.3], np.float32)
+
+
+def _value_is_first_input(model):
+    """Force V(s) = relu(s_0): one hidden unit passes s_0 through, the head reads only it."""
+    with torch.no_grad():
+        body, head = model.vf_body[0], model.value_head
+        for p in (body.weight, body.bias, head.weight, head.bias):
+            p.zero_()
+        body.weight[0, 0] = 1.0
+        head.weight[0, 0] = 1.0
+
+
+@pytest.fixture
+def rollouts(monkeypatch):
+    """Every Rollout PPOLearner.update passes to ppo_update (which still runs)."""
+    from curla_agent.ppo import learner as learner_module
+
+    seen = []
+    real = learner_module.ppo_update
+
+    def capture(model, optimizer, rollout, config, generator):
+        seen.append(rollout)
+        return real(model, optimizer, rollout, config, generator)
+
+    monkeypatch.setattr(learner_module, 'ppo_update', capture)
+    return seen
+
+
+def _push(learner, t, done=False):
+    act = learner.act(_obs(VALUES[t]))
+    assert act.value == VALUES[t]  # the forced value function is what act() stores
+    learner.add(_obs(VALUES[t]), act.raw_action, act.log_prob, act.value, REWARDS[t], done)
+
+
+def _check(rollout, advantages, returns):
+    np.testing.assert_array_equal(rollout.obs[:, 0].numpy(), VALUES)  # pushed order
+    np.testing.assert_array_equal(rollout.advantages.numpy(), advantages)
+    np.testing.assert_array_equal(rollout.returns.numpy(), returns)
+
+
+@pytest.mark.unit
+def test_learner_update_uses_gae_with_the_episode_end_and_the_bootstrap(rollouts):
+    learner = PPOLearner(GAE_CFG)
+    _value_is_first_input(learner.model)
+    for t in range(4):
+        _push(learner, t, done=t == 1)
+    assert learner.ready()
+    metrics = learner.update(_obs(6.0))  # mid-episode: bootstrapped with V = 6
+    [rollout] = rollouts
+    _check(rollout, TERMINAL_ADV, TERMINAL_RET)
+    # R - V = A = [0.5, -2, 2, 4] (var 4.796875), R = [2.5, 2, 4, 4] (var 0.796875):
+    # 1 - 4.796875 / 0.796875 = 1 - 307 / 51
+    assert metrics['explained_variance'] == pytest.approx(-256 / 51, rel=1e-12)
+    assert metrics['mean_reward'] == 1.75 and metrics['rollout_len'] == 4.0
+
+
+@pytest.mark.unit
+def test_learner_cut_is_a_truncation_bootstrapped_with_the_given_value(rollouts):
+    learner = PPOLearner(GAE_CFG)
+    _value_is_first_input(learner.model)
+    assert learner.cut(8.0) is False  # nothing stored: nothing to cut
+    _push(learner, 0)
+    _push(learner, 1)
+    assert learner.cut(8.0) is True
+    assert learner.buffer.rewards[1] == 6.0 and learner.buffer.dones[1] == 1.0
+    assert learner.cut(8.0) is False  # already ended: not bootstrapped twice
+    assert learner.buffer.rewards[1] == 6.0
+    _push(learner, 2)
+    _push(learner, 3)
+    metrics = learner.update(_obs(6.0))
+    [rollout] = rollouts
+    _check(rollout, TRUNCATED_ADV, TRUNCATED_RET)
+    # A = [1.5, 2, 2, 4] and R = [3.5, 6, 4, 4] have the same variance, 0.921875
+    assert metrics['explained_variance'] == 0.0
+
+
+def _online_agent():
+    """An OnlineAgent on GAE_CFG with V(s) = latent_0; step(v, reward, done, k, truncated)."""
+    from curla_agent.online import OnlineAgent
+
+    agent = OnlineAgent(GAE_CFG)
+    _value_is_first_input(agent.learner.model)
+    measurements = np.array([0.1, 0.5, 0.3], np.float32) / agent._scale  # obs: 0.1, 0.5, 0.3
+
+    def step(v, reward, done, k, truncated=False):
+        latent = np.array([v, 0.0, 0.0, 0.0], np.float32)
+        return agent.on_step(latent, measurements, reward, done, k, truncated=truncated)
+
+    return agent, step
+
+
+def _second_episode(agent, step, rollouts):
+    """Values 2, 0, then 6 with the horizon full: update(obs), bootstrapped with V = 6."""
+    step(2.0, 0.0, False, 0)
+    step(0.0, 3.0, False, 1)
+    assert rollouts == []
+    assert step(6.0, 1.0, False, 2) is not None
+    assert agent.last.metrics is not None and agent.learner.n_updates == 1
+    [rollout] = rollouts
+    np.testing.assert_allclose(rollout.obs[:, 4:].numpy(), [[0.1, 0.5, 0.3]] * 4, rtol=1e-6)
+    return rollout
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('truncated, advantages, returns', [
+    (False, TERMINAL_ADV, TERMINAL_RET), (True, TRUNCATED_ADV, TRUNCATED_RET)],
+    ids=['terminal', 'truncated'])
+def test_online_agent_episode_end_and_horizon_reach_the_update(rollouts, truncated,
+                                                               advantages, returns):
+    agent, step = _online_agent()
+    # episode 1: states of value 2, 4 and (the step that ends it) 8
+    step(2.0, 0.0, False, 0)
+    step(4.0, 1.0, False, 1)
+    assert step(8.0, 2.0, True, 2, truncated=truncated) is None
+    _check(_second_episode(agent, step, rollouts), advantages, returns)
+
+
+@pytest.mark.unit
+def test_online_agent_dropped_step_cuts_the_chain_with_the_pending_value(rollouts):
+    agent, step = _online_agent()
+    # episode 1: values 2, 4, 8, then step 3 comes without a usable reward: the transition
+    # from the state of value 8 is dropped and the chain cut after t1 with V = 8, as the
+    # truncation above (2 + 0.5 * 8 = 6). The episode then restarts without a done: that
+    # drop finds the chain already cut and adds nothing.
+    step(2.0, 0.0, False, 0)
+    step(4.0, 1.0, False, 1)
+    step(8.0, 2.0, False, 2)
+    step(1.0, float('nan'), False, 3)
+    assert 'reward missing' in agent.last.warning
+    assert list(agent.learner.buffer.rewards[:2]) == [1.0, 6.0]
+    assert list(agent.learner.buffer.dones[:2]) == [0.0, 1.0]
+    rollout = _second_episode(agent, step, rollouts)
+    assert agent.n_dropped == 2
+    _check(rollout, TRUNCATED_ADV, TRUNCATED_RET)

@@ -9,6 +9,7 @@ from curla_agent.ppo import (
     PPOConfig,
     PPOLearner,
     clipped_surrogate,
+    explained_variance,
     normalize_advantages,
     ppo_loss,
 )
@@ -99,6 +100,9 @@ def autograd_loss(head, value, log_std, actions, old_log_probs, adv, returns, co
     return loss, [policy_loss, value_loss, entropy, approx_kl, clip_fraction, loss]
 
 
+LOG_RATIOS = [-0.7, -0.3, -0.1, 0.0, 0.05, 0.1, 0.15, 0.3]
+
+
 @pytest.mark.unit
 @pytest.mark.parametrize('distribution', ['clipped', 'squashed'])
 def test_loss_matches_the_loss_written_with_the_head(distribution):
@@ -108,17 +112,22 @@ def test_loss_matches_the_loss_written_with_the_head(distribution):
     model = PPOLearner(cfg).model
     g = torch.Generator().manual_seed(3)
     obs = torch.randn(64, cfg.obs_dim, generator=g)
+    # Old log-probs chosen so the ratios are exp(LOG_RATIOS), 8 times over: 3 of each 8
+    # (0.497, 0.741 below 1 - 0.2; 1.350 above 1 + 0.2) lie outside the clip range.
+    log_ratios = torch.tensor(LOG_RATIOS).repeat(8)
     with torch.no_grad():
         dist = model.distribution(obs)
         actions = dist.mean + 0.6 * torch.randn(64, 2, generator=g)
-        old = dist.log_prob(actions).sum(-1) + 0.25 * torch.randn(64, generator=g)
+        old = dist.log_prob(actions).sum(-1) - log_ratios
     adv, returns = torch.randn(64, generator=g), torch.randn(64, generator=g)
     _, terms = ppo_loss(model, obs, actions, old, adv, returns, cfg)
     head = model.mean_head(model.pi_body(obs))
     _, expected = autograd_loss(head, model.value(obs), model.log_std, actions, old, adv,
                                 returns, cfg)
-    # ratios inside and on both sides of the clip range
-    assert 0.2 < float(terms['clip_fraction']) < 0.8
+    assert float(terms['clip_fraction']) == 24 / 64
+    # k3 KL: mean(exp(x) - 1 - x) over LOG_RATIOS = (0.196585 + 0.040818 + 0.004837 + 0
+    # + 0.001271 + 0.005171 + 0.011834 + 0.049859) / 8
+    assert float(terms['approx_kl']) == pytest.approx(0.0387970, abs=1e-5)
     got = [float(terms[name]) for name in LOSS_TERMS]
     np.testing.assert_allclose(got, [float(x.detach()) for x in expected], rtol=1e-5,
                                atol=1e-6)
@@ -223,6 +232,22 @@ def test_update_reports_metrics_and_clears():
     # entropy of a 2-D Gaussian with sigma 0.4 ~ 2 * (0.5 log(2 pi e) + log 0.4) at start
     assert m['entropy'] == pytest.approx(2 * (1.4189385 + np.log(0.4)), abs=0.01)
     assert not learner.ready() and len(learner.buffer) == 0 and learner.n_updates == 1
+
+
+@pytest.mark.unit
+def test_explained_variance_hand_cases():
+    returns = np.array([1.0, 2.0, 3.0, 6.0])  # mean 3, variance (4 + 1 + 0 + 9) / 4 = 3.5
+    assert explained_variance(returns.copy(), returns) == 1.0  # perfect prediction
+    assert explained_variance(returns + 10.0, returns) == 1.0  # an offset is not variance
+    assert explained_variance(np.full(4, 3.0), returns) == 0.0  # the mean, everywhere
+    # residuals [0, -1, 0, 1]: variance 0.5, so 1 - 0.5 / 3.5 = 6 / 7
+    assert explained_variance(np.array([1.0, 3.0, 3.0, 5.0]), returns) == pytest.approx(
+        6 / 7, rel=1e-12)
+    # mirrored about the mean: residuals 2 (R - mean), variance 4 * 3.5, so 1 - 4 = -3
+    assert explained_variance(np.array([5.0, 4.0, 3.0, 0.0]), returns) == pytest.approx(
+        -3.0, rel=1e-12)
+    # constant returns have no variance to explain
+    assert np.isnan(explained_variance(np.array([1.0, 2.0, 3.0]), np.full(3, 2.0)))
 
 
 @pytest.mark.unit

@@ -1,8 +1,6 @@
 import json
 
 import pytest
-import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image, JointState
 from std_srvs.srv import Trigger
@@ -15,30 +13,25 @@ from curla_sim.ros.common import (
     stamp_from_ns,
     values_of,
 )
-from curla_sim.ros.common import spin_until as common_spin_until
 
 pytestmark = pytest.mark.node
 
 
 @pytest.fixture
-def graph():
+def graph(ros):
     from curla_sim.ros.sim_node import SimNode
 
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    sim = SimNode(context=ctx, parameter_overrides=[Parameter('traffic', value=4)])
-    probe = rclpy.create_node('probe', context=ctx)
+    sim = ros.add(SimNode(context=ros.context,
+                          parameter_overrides=[Parameter('traffic', value=4)]))
+    probe = ros.node('probe')
     got = {'image': [], 'status': []}
     probe.create_subscription(Image, topics.IMAGE, got['image'].append, LOCKSTEP_QOS)
     probe.create_subscription(JointState, topics.STATUS, got['status'].append, LOCKSTEP_QOS)
     control = probe.create_publisher(JointState, topics.CONTROL, LOCKSTEP_QOS)
     client = probe.create_client(Trigger, topics.SIM_RESET)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(sim)
-    ex.add_node(probe)
 
     def spin_until(cond, timeout=10.0):
-        return common_spin_until(ex, cond, timeout)
+        return ros.spin_until(cond, timeout)
 
     def reset():
         assert client.wait_for_service(timeout_sec=5.0)
@@ -46,13 +39,7 @@ def graph():
         assert spin_until(fut.done)
         return fut.result()
 
-    try:
-        yield sim, got, control, reset, spin_until
-    finally:
-        ex.shutdown()
-        sim.destroy_node()
-        probe.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+    return sim, got, control, reset, spin_until
 
 
 def test_reset_then_control_in_image_out_with_the_step_stamp(graph):

@@ -2,8 +2,6 @@ import json
 import time
 
 import pytest
-import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import String
@@ -15,17 +13,15 @@ from curla_sim.ros.common import LATCHED_QOS, LOCKSTEP_QOS, named_values, ns_fro
 pytestmark = pytest.mark.node
 
 
-def _run(tmp_path, drop_first=False):
+def _run(ros, tmp_path, drop_first=False):
     from curla_sim.ros.sim_node import SimNode
     from curla_trainer.metrics import read_records
     from curla_trainer.ros.trainer_node import Phase, TrainerNode
 
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    sim = SimNode(context=ctx)
+    ros.add(SimNode(context=ros.context))
     # A stand-in agent: full throttle on every state that is not done, and a `mode`
     # parameter and a save service for the trainer to drive.
-    agent = rclpy.create_node('curla_agent', context=ctx)
+    agent = ros.node('curla_agent')
     agent.declare_parameter('mode', 'train')
     modes, rewards, summaries, saves, dropped = [], [], [], [], []
     control = agent.create_publisher(JointState, topics.CONTROL, LOCKSTEP_QOS)
@@ -53,33 +49,22 @@ def _run(tmp_path, drop_first=False):
     agent.create_service(Trigger, topics.AGENT_SAVE, on_save)
     statuses = []
     agent.create_subscription(JointState, topics.STATUS, statuses.append, LOCKSTEP_QOS)
-    trainer = TrainerNode(context=ctx, parameter_overrides=[
+    trainer = ros.add(TrainerNode(context=ros.context, parameter_overrides=[
         Parameter('run_dir', value=str(tmp_path / 'run')),
         Parameter('train_episodes', value=2), Parameter('switch_episode', value=1),
         Parameter('eval_every', value=2), Parameter('max_episode_steps', value=15),
         Parameter('checkpoint_every', value=1), Parameter('traffic', value=2),
-    ])
-    ex = SingleThreadedExecutor(context=ctx)
-    for node in (sim, agent, trainer):
-        ex.add_node(node)
-    try:
-        end = time.monotonic() + 60.0
-        while trainer.phase is not Phase.FINISHED and time.monotonic() < end:
-            ex.spin_once(timeout_sec=0.05)
-        assert trainer.phase is Phase.FINISHED
-        for _ in range(20):
-            ex.spin_once(timeout_sec=0.01)
-    finally:
-        ex.shutdown()
-        for node in (trainer, agent, sim):
-            node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+    ]))
+    assert ros.spin_until(lambda: trainer.phase is Phase.FINISHED, timeout=60.0)
+    for _ in range(20):
+        ros.spin_once(timeout_sec=0.01)
+    ros.close()  # the trainer closes its metrics files with the node
     return read_records(tmp_path / 'run' / 'metrics.csv'), statuses, rewards, modes, summaries, \
         saves
 
 
-def test_trainer_node_runs_episodes_against_the_sim(tmp_path):
-    records, statuses, rewards, modes, summaries, saves = _run(tmp_path)
+def test_trainer_node_runs_episodes_against_the_sim(ros, tmp_path):
+    records, statuses, rewards, modes, summaries, saves = _run(ros, tmp_path)
     # Two training episodes, then the evaluation they earned; stage 2 from episode 1.
     assert [(r.eval, r.stage, r.traffic) for r in records] == [
         (False, 1, 0), (False, 2, 2), (True, 2, 2)]
@@ -102,33 +87,25 @@ def test_trainer_node_runs_episodes_against_the_sim(tmp_path):
     assert state['state']['episodes_done'] == 3
 
 
-def test_a_lost_step_0_restarts_the_episode_instead_of_aborting_it(tmp_path):
-    records, statuses, rewards, *_ = _run(tmp_path, drop_first=True)
+def test_a_lost_step_0_restarts_the_episode_instead_of_aborting_it(ros, tmp_path):
+    records, statuses, rewards, *_ = _run(ros, tmp_path, drop_first=True)
     assert [r.termination.value for r in records] == ['step_cap'] * 3
     # The lost step 0 was answered by a fresh reset: one status more than rewards seen.
     assert len(statuses) == len(rewards) + 1 == 3 * 16 + 1
 
 
-def test_trainer_parameters_are_fixed_once_started_except_the_stall_timeout(tmp_path):
+def test_trainer_parameters_are_fixed_once_started_except_the_stall_timeout(ros):
     from curla_trainer.errors import ConfigError
     from curla_trainer.ros.trainer_node import TrainerNode
 
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    try:
-        with pytest.raises(ConfigError, match='stall_timeout_s must be finite and > 0'):
-            TrainerNode(context=ctx, parameter_overrides=[
-                Parameter('stall_timeout_s', value=-1.0)])
-        trainer = TrainerNode(context=ctx)
-        try:
-            result = trainer.set_parameters([Parameter('traffic', value=5)])[0]
-            assert not result.successful and 'traffic is fixed once the run' in result.reason
-            for bad in (0.0, float('nan')):
-                result = trainer.set_parameters([Parameter('stall_timeout_s', value=bad)])[0]
-                assert not result.successful and 'finite and > 0' in result.reason
-            assert trainer.set_parameters([Parameter('stall_timeout_s', value=3.0)])[0].successful
-            assert trainer.p['stall_timeout_s'] == 3.0
-        finally:
-            trainer.destroy_node()
-    finally:
-        rclpy.try_shutdown(context=ctx)
+    with pytest.raises(ConfigError, match='stall_timeout_s must be finite and > 0'):
+        TrainerNode(context=ros.context, parameter_overrides=[
+            Parameter('stall_timeout_s', value=-1.0)])
+    trainer = ros.add(TrainerNode(context=ros.context))
+    result = trainer.set_parameters([Parameter('traffic', value=5)])[0]
+    assert not result.successful and 'traffic is fixed once the run' in result.reason
+    for bad in (0.0, float('nan')):
+        result = trainer.set_parameters([Parameter('stall_timeout_s', value=bad)])[0]
+        assert not result.successful and 'finite and > 0' in result.reason
+    assert trainer.set_parameters([Parameter('stall_timeout_s', value=3.0)])[0].successful
+    assert trainer.p['stall_timeout_s'] == 3.0

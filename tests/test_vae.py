@@ -10,14 +10,19 @@ from curla_agent.vae import data, weights_io
 from curla_agent.vae.collect import CollectConfig, Schedule, plan_episodes
 from curla_agent.vae.config import Target, VAEConfig
 from curla_agent.vae.encoder import EncoderInputError, load_encoder
-from curla_agent.vae.evaluate import evaluate, save_reconstruction_grid, save_traversals
+from curla_agent.vae.evaluate import (
+    PALETTE,
+    evaluate,
+    save_reconstruction_grid,
+    save_traversals,
+)
 from curla_agent.vae.loss import (
     bce_per_sample,
     ce_per_sample,
     kl_to_standard_normal,
     negative_elbo,
 )
-from curla_agent.vae.model import VAE, decoder_output_paddings, encoder_shapes
+from curla_agent.vae.model import VAE, decoder_output_paddings, encoder_shapes, to_input
 from curla_agent.vae.train import train
 
 torch.set_num_threads(1)
@@ -193,12 +198,32 @@ def test_training_lowers_the_loss_and_resume_continues(tmp_path):
               progress=False)
 
 
+def _picture_cells(path, rows, cols, h=16, w=32, gap=2):
+    """Decode a picture grid PNG: RGB, drawn at 2x (nearest), white gaps; its cells."""
+    from PIL import Image
+
+    with Image.open(path) as img:
+        assert img.format == 'PNG' and img.mode == 'RGB'
+        assert img.size == ((cols * (w + gap) - gap) * 2, (rows * (h + gap) - gap) * 2)
+        big = np.asarray(img)
+    small = big[::2, ::2]
+    np.testing.assert_array_equal(big, small.repeat(2, axis=0).repeat(2, axis=1))
+    cells, gaps = {}, np.ones(small.shape[:2], bool)
+    for r in range(rows):
+        for c in range(cols):
+            box = np.s_[r * (h + gap):r * (h + gap) + h, c * (w + gap):c * (w + gap) + w]
+            cells[r, c] = small[box]
+            gaps[box] = False
+    assert (small[gaps] == 255).all()
+    return cells
+
+
 @pytest.mark.unit
 def test_export_ships_the_best_epoch_and_keeps_the_other_report_entries(tmp_path):
     from curla_agent.vae.commands import ship_run
     from curla_agent.vae.model import VAE
 
-    _tiny_dataset(tmp_path / 'ds')
+    _, (val_images, val_seg) = _tiny_dataset(tmp_path / 'ds')
     cfg = VAEConfig(**{**TINY, 'target': 'segmentation'}, max_epochs=2)
     result = train(cfg, tmp_path / 'ds', tmp_path / 'run', progress=False)
     docs = tmp_path / 'docs'
@@ -211,13 +236,29 @@ def test_export_ships_the_best_epoch_and_keeps_the_other_report_entries(tmp_path
     assert entry == json.loads(json.dumps(figures))
     assert (entry['epochs'], entry['best_epoch']) == (2, result.best_epoch)
     assert len(entry['val_loss_by_epoch']) == 2 and 0.0 <= entry['pixel_accuracy'] <= 1.0
-    assert (docs / 'images' / 'vae_segmentation_reconstructions.png').stat().st_size > 0
-    assert (docs / 'images' / 'vae_segmentation_traversals.png').stat().st_size > 0
     # the shipped files are best.pt in float16, and the encoder loads from them
     best = VAE(cfg)
     best.load_state_dict(torch.load(tmp_path / 'run' / 'best.pt', weights_only=True))
     shipped = weights_io.load_vae('segmentation', tmp_path / 'w' / 'segmentation_encoder.pt',
                                   tmp_path / 'w' / 'segmentation_decoder.pt')
+    # The pictures, decoded. Grid: 8 of the 10 val frames, idx = round(9 k / 7) = [0, 1, 3,
+    # 4, 5, 6, 8, 9]; row 1 the frames, row 2 their true masks, row 3 argmax(decoder(mu)) of
+    # the shipped weights, each in the palette colours of the class ids.
+    idx = [0, 1, 3, 4, 5, 6, 8, 9]
+    grid = _picture_cells(docs / 'images' / 'vae_segmentation_reconstructions.png', 3, 8)
+    with torch.no_grad():
+        logits = shipped(to_input(torch.from_numpy(val_images[idx])), sample=False).logits
+    for c, (i, ids) in enumerate(zip(idx, logits.argmax(dim=1).numpy(), strict=True)):
+        np.testing.assert_array_equal(grid[0, c], val_images[i])
+        np.testing.assert_array_equal(grid[1, c], PALETTE[val_seg[i]])
+        np.testing.assert_array_equal(grid[2, c], PALETTE[ids])
+    # Traversals: one row per latent dim (z_dim 4 < 8 asked), 7 steps of -3..3 std. The
+    # middle step is the base latent itself in every row: four copies of one picture.
+    trav = _picture_cells(docs / 'images' / 'vae_segmentation_traversals.png', 4, 7)
+    for r in range(4):
+        np.testing.assert_array_equal(trav[r, 3], trav[0, 3])
+    classes = {tuple(colour) for colour in PALETTE[:3]}
+    assert all({tuple(p) for p in cell.reshape(-1, 3)} <= classes for cell in trav.values())
     for key, value in best.state_dict().items():
         torch.testing.assert_close(shipped.state_dict()[key], value.half().float(),
                                    rtol=0, atol=0)

@@ -1,10 +1,6 @@
-import time
-
 import numpy as np
 import pytest
-import rclpy
 import torch
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
 
@@ -29,36 +25,16 @@ def weights(tmp_path):
 
 
 @pytest.fixture
-def graph(weights):
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    nodes = []
-    try:
-        encoder = EncoderNode(context=ctx, parameter_overrides=[
-            Parameter('weights', value=str(weights)), Parameter('threads', value=1)])
-        nodes.append(encoder)
-        probe = rclpy.create_node('probe', context=ctx)
-        nodes.append(probe)
-        received = []
-        probe.create_subscription(Image, topics.LATENT, received.append, LOCKSTEP_QOS)
-        pub = probe.create_publisher(Image, topics.IMAGE, LOCKSTEP_QOS)
-        executor = SingleThreadedExecutor(context=ctx)
-        for node in nodes:
-            executor.add_node(node)
-
-        def spin_until(cond, timeout=5.0):
-            end = time.monotonic() + timeout
-            while not cond() and time.monotonic() < end:
-                executor.spin_once(timeout_sec=0.02)
-            return cond()
-
-        assert spin_until(lambda: pub.get_subscription_count() > 0
+def graph(ros, weights):
+    encoder = ros.add(EncoderNode(context=ros.context, parameter_overrides=[
+        Parameter('weights', value=str(weights)), Parameter('threads', value=1)]))
+    probe = ros.node('probe')
+    received = []
+    probe.create_subscription(Image, topics.LATENT, received.append, LOCKSTEP_QOS)
+    pub = probe.create_publisher(Image, topics.IMAGE, LOCKSTEP_QOS)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0
                           and encoder._pub.get_subscription_count() > 0)
-        yield encoder, pub, received, spin_until
-    finally:
-        for node in nodes:
-            node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+    return encoder, pub, received, ros.spin_until
 
 
 def _frame(seed):
