@@ -149,7 +149,7 @@ def step_status(status: Mapping[str, float], stamp_ns: int, reward: float) -> St
     )
 
 
-class StepOutcome(NamedTuple):
+class StepVerdict(NamedTuple):
     """What the tracker concludes from one state."""
 
     done: bool
@@ -309,7 +309,7 @@ class EpisodeTracker:
             raise EpisodeError(f'episode already ended ({self.reason.value}); call reset()')
         return self._evaluate(status)[0]
 
-    def step(self, status: StepStatus) -> StepOutcome:
+    def step(self, status: StepStatus) -> StepVerdict:
         """Feed one state (step 0 first) and its reward; returns whether it ends the episode."""
         if self.done:
             raise EpisodeError(f'episode already ended ({self.reason.value}); call reset()')
@@ -334,7 +334,7 @@ class EpisodeTracker:
         index = self._count
         self._count += 1
         self.reason = reason
-        return StepOutcome(reason is not None, reason, index)
+        return StepVerdict(reason is not None, reason, index)
 
     def abort(self, reason: Termination = Termination.ABORTED) -> None:
         """End the episode from outside (keeps the counters for the record)."""
