@@ -167,8 +167,13 @@ def train(params: dict, run_dir: Path, resume: bool = False,
 
     The same cores, order and checkpoints (runs/NAME/checkpoints/agent.pt, then
     trainer_state.json) as the four-node graph, without ROS and without a bag; a resumed
-    run continues from the last checkpoint. Returns 0 when the curriculum is finished.
+    run continues from the last checkpoint. Returns 0 when the curriculum is finished;
+    SIGINT, SIGTERM and SIGHUP stop it between steps (the last checkpoint stays) and
+    return 128 + the signal.
     """
+    import signal
+
+    from curla_trainer.launch import Stop, stop_signals
     from curla_trainer.trainer import progress_line
 
     checkpoint = run_dir / 'checkpoints' / CHECKPOINT_NAME
@@ -176,25 +181,29 @@ def train(params: dict, run_dir: Path, resume: bool = False,
     loop = build_loop(params, run_dir, resume)
     if resume:
         loop.agent.load(checkpoint)
-    try:
-        while not loop.core.finished:
-            t0 = time.perf_counter()
-            record, states = run_episode(loop.world, loop.encoder, loop.agent, loop.core)
-            if record is None:
-                break
-            echo(progress_line(record, loop.core.curriculum, states,
-                               time.perf_counter() - t0))
-            if record.eval and best.improves(record):
-                loop.agent.save(best.path.with_suffix('.pt'))
-                best.save(record)
-            if loop.core.checkpoint_due:
-                loop.agent.save(checkpoint)
-                loop.core.save_state()
-    except KeyboardInterrupt:
-        echo('curla train: interrupted; the last checkpoint stays')
-        return 130
-    finally:
-        loop.core.close()
-        loop.world.close()
+    with stop_signals():
+        try:
+            while not loop.core.finished:
+                t0 = time.perf_counter()
+                record, states = run_episode(loop.world, loop.encoder, loop.agent, loop.core)
+                if record is None:
+                    break
+                echo(progress_line(record, loop.core.curriculum, states,
+                                   time.perf_counter() - t0))
+                if record.eval and best.improves(record):
+                    loop.agent.save(best.path.with_suffix('.pt'))
+                    best.save(record)
+                if loop.core.checkpoint_due:
+                    loop.agent.save(checkpoint)
+                    loop.core.save_state()
+        except KeyboardInterrupt:
+            echo('curla train: interrupted; the last checkpoint stays')
+            return 128 + signal.SIGINT
+        except Stop as stop:
+            echo(f'curla train: {signal.Signals(stop.signum).name}; the last checkpoint stays')
+            return 128 + stop.signum
+        finally:
+            loop.core.close()
+            loop.world.close()
     echo('run finished')
     return 0
