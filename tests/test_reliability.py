@@ -215,18 +215,19 @@ def test_checkpoints_refuse_pickles_that_would_run_code(tmp_path):
 
 
 @pytest.mark.unit
-def test_sigterm_stops_an_in_process_run_and_keeps_its_checkpoint(tmp_path):
+@pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGHUP])
+def test_a_stop_signal_ends_an_in_process_run_and_keeps_its_checkpoint(tmp_path, sig):
     proc = _train(tmp_path, 'inproc', '--in-process', '--total-steps', '100000',
                   '--max-episode-steps', '30')
     run_dir = tmp_path / 'runs' / 'inproc'
     try:
         _wait_for_episodes(run_dir, 11, timeout=120)  # a checkpoint every 10 episodes
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(sig)
         out, _ = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 128 + signal.SIGTERM, out
-    assert 'SIGTERM; the last checkpoint stays' in out
+    assert proc.returncode == 128 + sig, out
+    assert f'{signal.Signals(sig).name}; the last checkpoint stays' in out
     assert (run_dir / 'checkpoints' / 'agent.pt').is_file()
     assert json.loads((run_dir / 'trainer_state.json').read_text())['state']['train_done'] >= 10
