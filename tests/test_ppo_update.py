@@ -60,13 +60,14 @@ def test_ppo_loss_hand_case_at_the_mean():
     adv = torch.tensor([1.0, -2.0, 0.5, 0.5])
     returns = value + torch.tensor([1.0, -1.0, 2.0, 0.0])
     loss, terms = ppo_loss(model, obs, actions, old, adv, returns, cfg)
+    got = {name: term.item() for name, term in terms.items()}
     entropy = float(2 * 0.5 * np.log(2 * np.pi * np.e) + log_std.sum())
-    assert float(terms['policy_loss']) == pytest.approx(0.0, abs=1e-6)  # -mean(A) = 0
-    assert float(terms['value_loss']) == pytest.approx(1.5, rel=1e-6)  # (1 + 1 + 4 + 0) / 4
-    assert float(terms['entropy']) == pytest.approx(entropy, rel=1e-6)
-    assert float(terms['approx_kl']) == pytest.approx(0.0, abs=1e-6)
-    assert float(terms['clip_fraction']) == 0.0
-    assert float(loss) == pytest.approx(0.5 * 1.5 - 0.1 * entropy, rel=1e-5)
+    assert got['policy_loss'] == pytest.approx(0.0, abs=1e-6)  # -mean(A) = 0
+    assert got['value_loss'] == pytest.approx(1.5, rel=1e-6)  # (1 + 1 + 4 + 0) / 4
+    assert got['entropy'] == pytest.approx(entropy, rel=1e-6)
+    assert got['approx_kl'] == pytest.approx(0.0, abs=1e-6)
+    assert got['clip_fraction'] == 0.0
+    assert loss.item() == pytest.approx(0.5 * 1.5 - 0.1 * entropy, rel=1e-5)
     # d loss / d log sigma_j at z = 0: sum_i g_i (z^2 - 1) - c_e with g_i = A_i / 4:
     # mean(A) - c_e = -0.1
     loss.backward()
