@@ -173,16 +173,36 @@ def private_domain():
 
     `domain_coordinator` (what ROS's own test tooling uses) reserves an id in 1-100 by
     binding a local port for as long as the run lasts, so two runs started side by side
-    on this machine never share a domain.
+    on this machine never share a domain. A domain the user sets is reserved the same way
+    while the run lasts (when no other run holds it), so a coordinated run never picks it.
     """
     explicit = os.environ.get('ROS_DOMAIN_ID')
     if explicit:
-        yield explicit, True
+        with _reserve(int(explicit)):
+            yield explicit, True
         return
     from domain_coordinator import domain_id
 
     with domain_id() as domain:
         yield str(domain), False
+
+
+@contextlib.contextmanager
+def _reserve(domain: int):
+    """Hold domain_coordinator's port for `domain` if it is free (no listening: bind only)."""
+    import socket
+
+    from domain_coordinator.impl import PORT_BASE
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        sock.bind(('', PORT_BASE + domain))
+    except OSError:
+        pass  # another run holds it, or it is out of the coordinator's range
+    try:
+        yield
+    finally:
+        sock.close()
 
 
 def graph_nodes(domain: str, wait_s: float = 1.5) -> list[str]:
@@ -232,9 +252,8 @@ def run_graph(params: dict, run_dir: Path, poll: float = 0.5, echo=progress_filt
 
     restarts: list[dict] = []
     try:
-        with stop_signals(), private_domain() as (domain, explicit):
-            if explicit:
-                check_graph_free(domain)
+        with stop_signals(), private_domain() as (domain, _):
+            check_graph_free(domain)
             while True:
                 died = _run_once(params, run_dir, domain, poll, echo, pin)
                 if died is None:

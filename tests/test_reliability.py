@@ -231,3 +231,12 @@ def test_a_stop_signal_ends_an_in_process_run_and_keeps_its_checkpoint(tmp_path,
     assert f'{signal.Signals(sig).name}; the last checkpoint stays' in out
     assert (run_dir / 'checkpoints' / 'agent.pt').is_file()
     assert json.loads((run_dir / 'trainer_state.json').read_text())['state']['train_done'] >= 10
+
+
+@pytest.mark.unit
+def test_a_domain_set_by_hand_is_not_handed_to_a_coordinated_run(monkeypatch):
+    monkeypatch.setenv('ROS_DOMAIN_ID', '1')
+    with launch.private_domain() as (mine, _):
+        monkeypatch.delenv('ROS_DOMAIN_ID')
+        with launch.private_domain() as (other, explicit):
+            assert not explicit and other != mine == '1'
