@@ -27,13 +27,15 @@ LOCKSTEP_QOS = QoSProfile(
 # What the nodes' readers of those topics keep: a lockstep topic never has more than one
 # real message in flight, but a foreign publisher can flood it. A reader's history is
 # shared by every writer, so with 10 a flood of ~100 Hz pushed a real message out while
-# its node was busy (a PPO update) or descheduled for 0.1 s, and the loop stalled. 100
-# rides out a second of that. Depth is not part of QoS matching: writers keep LOCKSTEP_QOS.
+# its node was busy (a PPO update) or descheduled for 0.1 s, and the loop stalled; with 100,
+# a 300 Hz flood still stalled a run once on a 2-core box loaded to 9 steps/s. 1000 rides
+# out about 3 s of that (only a flood fills it: a real topic has one message in flight).
+# Depth is not part of QoS matching: writers keep LOCKSTEP_QOS.
 INPUT_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
     history=HistoryPolicy.KEEP_LAST,
-    depth=100,
+    depth=1000,
 )
 
 # Latched topics (episode summaries, configuration): late joiners get the last one.
