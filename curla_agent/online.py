@@ -88,7 +88,11 @@ def agent_params_defaults() -> dict:
 
 
 def agent_configs(p: dict) -> tuple[PPOConfig, OnlineConfig]:
-    """PPOConfig and OnlineConfig of an agent-parameter mapping (missing keys: defaults)."""
+    """PPOConfig and OnlineConfig of an agent-parameter mapping.
+
+    Missing keys take the defaults; other keys (the node's own: mode, checkpoint_dir, ...)
+    are ignored, so a whole `curla_agent` params section can be passed.
+    """
     p = {**agent_params_defaults(), **p}
     ppo = PPOConfig(**{n: p[n] for n in PPO_PARAMS})
     online = OnlineConfig(measurement_scale=(1.0, 1.0, float(p['speed_scale'])))

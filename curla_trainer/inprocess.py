@@ -98,8 +98,7 @@ def build_loop(params: dict, run_dir: Path | None = None, resume: bool = False,
                            threads=int(enc_p.get('threads', 1)),
                            backend=enc_p.get('backend', 'onnxruntime'))
     if agent is None:
-        ppo, online = agent_configs({k: v for k, v in agent_p.items()
-                                     if k in agent_params_keys()})
+        ppo, online = agent_configs(agent_p)  # it reads its own keys, the node's are ignored
         agent = OnlineAgent(ppo, online, AgentMode.TRAIN)
     config = trainer_config(trainer_p, switches_eval_action=True)  # run_episode does
     world = World(SimConfig.from_params({**sim_p, 'track': trainer_p.get('track', 'highway')}))
@@ -113,13 +112,6 @@ def build_loop(params: dict, run_dir: Path | None = None, resume: bool = False,
         world.close()
         raise
     return Loop(world, encoder, agent, core)
-
-
-def agent_params_keys() -> set[str]:
-    """The agent parameters that shape learning (the rest are the node's own)."""
-    from curla_agent.online import agent_params_defaults
-
-    return set(agent_params_defaults())
 
 
 BEST_NAME = 'best.json'

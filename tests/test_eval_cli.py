@@ -273,7 +273,6 @@ def test_export_policy_round_trip(tiny_run, tmp_path):
 
     from curla_agent.online import POLICY_FORMAT, OnlineAgent, agent_configs, export_policy
     from curla_agent.ppo.checkpoint import load_checkpoint
-    from curla_trainer.inprocess import agent_params_keys
 
     checkpoint = tiny_run / 'checkpoints' / 'agent.pt'
     policy = export_policy(checkpoint, tmp_path / 'policy.pt', info={'note': 'test'})
@@ -293,8 +292,7 @@ def test_export_policy_round_trip(tiny_run, tmp_path):
     # The fp32 checkpoint read as a policy acts exactly as the learner the run resumes.
     agent_p = yaml.safe_load((tiny_run / 'params.yaml').read_text())['curla_agent'][
         'ros__parameters']
-    learner = OnlineAgent(*agent_configs({k: v for k, v in agent_p.items()
-                                          if k in agent_params_keys()}))
+    learner = OnlineAgent(*agent_configs(agent_p))
     learner.load(checkpoint)
     fp32 = OnlineAgent.from_file(checkpoint)
     obs = random_obs(6, fp32.ppo.obs_dim, seed=4)
