@@ -86,12 +86,8 @@ def main() -> int:
     warmup_s = 60 * (args.warmup_min if args.warmup_min is not None
                      else max(1.0, args.minutes / 10))
 
-    import rclpy
-    from sensor_msgs.msg import JointState
-
-    from curla_sim.ros import topics
-    from curla_sim.ros.common import lean_subscription, make_executor
     from curla_trainer import launch
+    from curla_trainer.ros.graph_bench import status_probe
 
     with tempfile.TemporaryDirectory() as tmp, launch.private_domain() as (domain, _):
         tmp = Path(tmp)
@@ -104,43 +100,34 @@ def main() -> int:
         train = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL,
                                  stderr=subprocess.DEVNULL, start_new_session=True)
         params_file = tmp / 'runs' / 'soak' / 'params.yaml'
-        rclpy.init()
-        probe = rclpy.create_node('curla_soak_probe')
-        count = [0]
-        lean_subscription(probe, JointState, topics.STATUS,
-                          lambda _: count.__setitem__(0, count[0] + 1))
-        executor = make_executor()
-        executor.add_node(probe)
         samples = []
         try:
-            deadline = time.monotonic() + 120
-            while count[0] == 0 and time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.1)
-            if count[0] == 0:
-                raise SystemExit('the graph sent no step in 120 s')
-            t0 = time.monotonic()
-            next_sample = t0
-            end = t0 + 60 * args.minutes
-            while time.monotonic() < end:
-                executor.spin_once(timeout_sec=0.05)
-                now = time.monotonic()
-                if now >= next_sample:
-                    pids = node_pids(params_file)
-                    samples.append({'t': round(now - t0, 2), 'steps': count[0],
-                                     'rss_kb': {n: rss_kb(p) for n, p in pids.items()}})
-                    if not args.json:
-                        total = sum(samples[-1]['rss_kb'].values()) / 1024
-                        print(f'{now - t0:7.0f} s  {count[0]:>8} steps  RSS {total:7.1f} MB',
-                              flush=True)
-                    next_sample += args.every_s
-                if train.poll() is not None:
-                    raise SystemExit(f'curla train exited with {train.returncode}')
+            with status_probe('curla_soak_probe') as (executor, count):
+                deadline = time.monotonic() + 120
+                while count[0] == 0 and time.monotonic() < deadline:
+                    executor.spin_once(timeout_sec=0.1)
+                if count[0] == 0:
+                    raise SystemExit('the graph sent no step in 120 s')
+                t0 = time.monotonic()
+                next_sample = t0
+                end = t0 + 60 * args.minutes
+                while time.monotonic() < end:
+                    executor.spin_once(timeout_sec=0.05)
+                    now = time.monotonic()
+                    if now >= next_sample:
+                        pids = node_pids(params_file)
+                        samples.append({'t': round(now - t0, 2), 'steps': count[0],
+                                         'rss_kb': {n: rss_kb(p) for n, p in pids.items()}})
+                        if not args.json:
+                            total = sum(samples[-1]['rss_kb'].values()) / 1024
+                            print(f'{now - t0:7.0f} s  {count[0]:>8} steps  RSS {total:7.1f} MB',
+                                  flush=True)
+                        next_sample += args.every_s
+                    if train.poll() is not None:
+                        raise SystemExit(f'curla train exited with {train.returncode}')
         finally:
-            executor.shutdown()
-            probe.destroy_node()
-            rclpy.try_shutdown()
             if train.poll() is None:
-                os.killpg(train.pid, signal.SIGINT)
+                os.killpg(train.pid, signal.SIGTERM)  # SIGINT may be ignored in background
                 try:
                     train.wait(timeout=30)
                 except subprocess.TimeoutExpired:

@@ -5,6 +5,7 @@ agent in the graph's order); the graph's rate is counted from /vehicle/status me
 seen by a probe node, after a warm-up.
 """
 
+import contextlib
 import os
 import tempfile
 import time
@@ -139,29 +140,43 @@ def _time_graph(params: dict, tmp: Path, steps: int, warmup: int, plan: dict) ->
     own_cpus = os.sched_getaffinity(0)
     if plan:
         os.sched_setaffinity(0, plan['curla_trainer'])
+    try:
+        with status_probe('curla_graph_bench') as (executor, count):
+            def tails() -> dict[str, str]:
+                return {p.name: (tmp / f'{p.name}.log').read_text()[-800:] for p in procs}
+
+            if not spin_until(executor, lambda: count[0] >= warmup, 120.0):
+                raise RuntimeError(
+                    f'the graph did not reach {warmup} steps in 120 s: {tails()}')
+            start, t0 = count[0], time.perf_counter()
+            while count[0] < start + steps:
+                seen = count[0]
+                if not spin_until(executor, lambda seen=seen: count[0] > seen, 30.0):
+                    raise RuntimeError(f'the graph stalled after {seen - start} timed steps '
+                                       f'(none for 30 s): {tails()}')
+            return (count[0] - start) / (time.perf_counter() - t0)
+    finally:
+        stop_all(procs)
+        os.sched_setaffinity(0, own_cpus)
+
+
+@contextlib.contextmanager
+def status_probe(name: str):
+    """A node in this process counting /vehicle/status: yields (executor, [count]).
+
+    How the benchmarks (graph bench, bench/soak.py) measure the lockstep rate from outside
+    the graph: one status per step.
+    """
     rclpy.init()
-    probe = rclpy.create_node('curla_graph_bench')
+    probe = rclpy.create_node(name)
     count = [0]
     lean_subscription(probe, JointState, topics.STATUS,
                       lambda _: count.__setitem__(0, count[0] + 1))
     executor = make_executor()
     executor.add_node(probe)
     try:
-        def tails() -> dict[str, str]:
-            return {p.name: (tmp / f'{p.name}.log').read_text()[-800:] for p in procs}
-
-        if not spin_until(executor, lambda: count[0] >= warmup, 120.0):
-            raise RuntimeError(f'the graph did not reach {warmup} steps in 120 s: {tails()}')
-        start, t0 = count[0], time.perf_counter()
-        while count[0] < start + steps:
-            seen = count[0]
-            if not spin_until(executor, lambda seen=seen: count[0] > seen, 30.0):
-                raise RuntimeError(f'the graph stalled after {seen - start} timed steps '
-                                   f'(none for 30 s): {tails()}')
-        return (count[0] - start) / (time.perf_counter() - t0)
+        yield executor, count
     finally:
         executor.shutdown()
         probe.destroy_node()
         rclpy.try_shutdown()
-        stop_all(procs)
-        os.sched_setaffinity(0, own_cpus)
