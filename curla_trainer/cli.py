@@ -18,6 +18,11 @@ _REGISTRARS = (
 _PROJECT_PACKAGES = ('curla_sim', 'curla_agent', 'curla_trainer')
 
 
+def is_project_error(exc: BaseException) -> bool:
+    """An error of ours (a one-line message for the user), not a bug to show in full."""
+    return type(exc).__module__.split('.')[0] in _PROJECT_PACKAGES
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Build the full `curla` parser from every package's registrar."""
     parser = argparse.ArgumentParser(
@@ -49,7 +54,7 @@ def main(argv=None) -> int:
         print('interrupted', file=sys.stderr)
         return 130
     except Exception as exc:  # project errors become one line, others re-raise
-        if type(exc).__module__.split('.')[0] not in _PROJECT_PACKAGES:
+        if not is_project_error(exc):
             raise
         print(f'curla {args.command}: error: {exc}', file=sys.stderr)
         return 1

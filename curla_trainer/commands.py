@@ -218,7 +218,9 @@ def _context(args, source) -> dict:
 def _usage_error(command: str, exc: Exception) -> int:
     import sys
 
-    if type(exc).__module__.split('.')[0] not in ('curla_trainer', 'curla_agent', 'curla_sim'):
+    from curla_trainer.cli import is_project_error
+
+    if not is_project_error(exc):
         raise exc
     print(f'curla {command}: error: {exc}', file=sys.stderr)
     return 2
