@@ -13,6 +13,7 @@ from curla_agent.ppo import (
     normalize_advantages,
     ppo_loss,
 )
+from curla_agent.ppo.learner import expected_clipped_action
 from curla_agent.ppo.update import LOSS_TERMS
 
 torch.set_num_threads(1)
@@ -377,8 +378,50 @@ def test_squashed_policy_maps_samples_through_tanh_and_acts_with_tanh_of_mu():
     fill(squashed)                     # the update runs on raw actions, as with clipping
     assert np.isfinite(squashed.update(np.ones(6, np.float32))['policy_loss'])
     with pytest.raises(ConfigError, match="action_distribution must be one of clipped, "
-                                          "squashed, got 'beta'"):
+                                          "squashed, linear, got 'beta'"):
         PPOLearner(dataclasses.replace(TINY, action_distribution='beta'))
+
+
+@pytest.mark.unit
+def test_linear_policy_has_an_unbounded_mean_and_clips_what_the_env_gets():
+    cfg = dataclasses.replace(TINY, action_distribution='linear', initial_std=0.5,
+                              weight_init='orthogonal')
+    linear = PPOLearner(cfg)
+    obs = np.ones(6, np.float32)
+    x = torch.from_numpy(obs)[None]
+    head = linear.model.mean_head(linear.model.pi_body(x))
+    mu = linear.model.mean(x)
+    torch.testing.assert_close(mu, head)            # no tanh mapping: the head is the mean
+    for _ in range(50):
+        act = linear.act(obs)
+        np.testing.assert_array_equal(act.action, np.clip(act.raw_action, [-1, 0], [1, 1]))
+    # clip(mean) and E[clip(a)] as for the clipped distribution, from the unbounded mean
+    mean = mu[0].detach()
+    greedy = linear.act(obs, True, expected=False)
+    np.testing.assert_array_equal(greedy.action, np.clip(mean.numpy(), [-1, 0], [1, 1]))
+    expected = linear.act(obs, True, expected=True)
+    want = expected_clipped_action(mean, torch.full((2,), 0.5), torch.tensor([-1.0, 0.0]),
+                                   torch.tensor([1.0, 1.0]))
+    np.testing.assert_allclose(expected.action, want.numpy(), rtol=1e-6)
+    fill(linear)
+    assert np.isfinite(linear.update(np.ones(6, np.float32))['policy_loss'])
+
+
+@pytest.mark.unit
+def test_orthogonal_init_has_sb3_gains_and_a_mean_near_zero():
+    model = PPOLearner(dataclasses.replace(TINY, weight_init='orthogonal',
+                                           pi_hidden=(8, 6))).model
+    w0 = model.pi_body[0].weight.detach()               # 8 x 6: orthonormal columns * gain
+    torch.testing.assert_close(w0.T @ w0, 2.0 * torch.eye(6), atol=1e-5, rtol=0)
+    head = model.mean_head.weight.detach()              # 2 x 6: orthonormal rows * 0.01
+    torch.testing.assert_close(head @ head.T, 1e-4 * torch.eye(2), atol=1e-9, rtol=0)
+    value = model.value_head.weight.detach()            # 1 x 8, gain 1: unit norm
+    assert float(value.norm()) == pytest.approx(1.0, abs=1e-6)
+    assert all(float(m.bias.abs().max()) == 0.0 for m in model.modules()
+               if isinstance(m, torch.nn.Linear))
+    with pytest.raises(ConfigError, match="weight_init must be one of reference, "
+                                          "orthogonal, got 'he'"):
+        PPOLearner(dataclasses.replace(TINY, weight_init='he'))
 
 
 @pytest.mark.unit

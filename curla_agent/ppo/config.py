@@ -5,7 +5,8 @@ from dataclasses import dataclass
 
 from curla_agent.errors import ConfigError
 
-ACTION_DISTRIBUTIONS = ('clipped', 'squashed')
+ACTION_DISTRIBUTIONS = ('clipped', 'squashed', 'linear')
+WEIGHT_INITS = ('reference', 'orthogonal')
 ADVANTAGE_NORMS = ('rollout', 'minibatch', 'none')
 
 @dataclass(frozen=True)
@@ -58,7 +59,15 @@ class PPOConfig:
     clip(raw). 'squashed' (ours, an option): raw ~ N(mu, std) with an unbounded mu, the env
     gets the box mapped through tanh(raw), and evaluation acts with tanh(mu), the median of
     what training samples, so acting and sampling cannot drift apart. The tanh Jacobian
-    depends on raw alone, so PPO's ratio is the Gaussian one of raw in both cases."""
+    depends on raw alone, so PPO's ratio is the Gaussian one of raw in both cases.
+    'linear' (SB3's and CleanRL's): raw ~ N(mu, std) with an unbounded linear mu, the env
+    gets clip(raw), evaluation as 'clipped'; with a mean layer starting near 0 the
+    throttle starts near its low bound, where the tanh-mapped mean starts mid-box."""
+    weight_init: str = 'reference'
+    """'reference': Glorot-uniform layers, zero biases, the mean layer drawn with variance
+    mean_init_scale / fan_in (the reference code's TF1 defaults). 'orthogonal' (SB3 and
+    CleanRL): orthogonal layers with gain sqrt(2), the mean layer with gain 0.01 and the
+    value layer with gain 1, zero biases."""
     seed: int = 0
     """Seed of weight init, action sampling and minibatch shuffling (ours)."""
     advantage_norm: str = 'rollout'
@@ -112,6 +121,9 @@ class PPOConfig:
             (self.advantage_norm in ADVANTAGE_NORMS,
              f'advantage_norm must be one of {", ".join(ADVANTAGE_NORMS)}, got '
              f'{self.advantage_norm!r}'),
+            (self.weight_init in WEIGHT_INITS,
+             f'weight_init must be one of {", ".join(WEIGHT_INITS)}, got '
+             f'{self.weight_init!r}'),
             (self.adam_eps > 0.0, f'adam_eps must be > 0, got {self.adam_eps}'),
             (len(self.pi_hidden) >= 1 and len(self.vf_hidden) >= 1
              and min(self.pi_hidden + self.vf_hidden) >= 1,

@@ -24,7 +24,8 @@ class ActorCritic(nn.Module):
 
     Clipped (the reference): mean(s) = low + (tanh(W h_pi(s) + b) + 1) / 2 * (high - low)
     lies inside the action box and the env gets clip(a). Squashed (an option): mean(s) =
-    W h_pi(s) + b and the env gets low + (tanh(a) + 1) / 2 * (high - low). log_std is one
+    W h_pi(s) + b and the env gets low + (tanh(a) + 1) / 2 * (high - low). Linear (SB3's):
+    mean(s) = W h_pi(s) + b and the env gets clip(a). log_std is one
     learnable vector that does not depend on the state, starting at log(initial_std).
     """
 
@@ -43,9 +44,20 @@ class ActorCritic(nn.Module):
         self.register_buffer('action_center', (high + low) / 2)
         self.register_buffer('action_half_range', (high - low) / 2)
         self.squashed = config.action_distribution == 'squashed'
+        self.bounded_mean = config.action_distribution == 'clipped'
         self._init_weights(config, generator)
 
     def _init_weights(self, config: PPOConfig, generator: torch.Generator | None) -> None:
+        if config.weight_init == 'orthogonal':
+            # SB3's ActorCriticPolicy (ortho_init=True) and CleanRL's layer_init: the policy
+            # starts with a near-zero mean, so exploration comes from sigma alone.
+            for module in self.modules():
+                if isinstance(module, nn.Linear):
+                    nn.init.orthogonal_(module.weight, math.sqrt(2.0), generator=generator)
+                    nn.init.zeros_(module.bias)
+            nn.init.orthogonal_(self.mean_head.weight, 0.01, generator=generator)
+            nn.init.orthogonal_(self.value_head.weight, 1.0, generator=generator)
+            return
         # As the reference (TF1 defaults): Glorot-uniform layers with zero bias, and a
         # mean layer drawn with variance mean_init_scale / fan_in so the initial mean sits
         # near the middle of the box and exploration comes from sigma.
@@ -66,11 +78,11 @@ class ActorCritic(nn.Module):
     def mean(self, obs: torch.Tensor) -> torch.Tensor:
         """Mean of the Gaussian over raw actions (the deterministic action's source).
 
-        Clipped: the tanh-scaled head output, in [low, high]. Squashed: the head output
-        itself (unbounded, before tanh).
+        Clipped: the tanh-scaled head output, in [low, high]. Squashed and linear: the head
+        output itself (unbounded; before tanh when squashed).
         """
         head = self.mean_head(self.pi_body(obs))
-        return head if self.squashed else self.to_box(head)
+        return self.to_box(head) if self.bounded_mean else head
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
         """V(s), shape (batch,)."""
