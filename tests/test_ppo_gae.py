@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 import torch
 
+from curla_agent.errors import CurlaAgentError
 from curla_agent.ppo import PPOConfig, PPOLearner, compute_gae
 
 torch.set_num_threads(1)
@@ -228,3 +229,60 @@ def test_online_agent_dropped_step_cuts_the_chain_with_the_pending_value(rollout
     rollout = _second_episode(agent, step, rollouts)
     assert agent.n_dropped == 2
     _check(rollout, TRUNCATED_ADV, TRUNCATED_RET)
+
+
+@pytest.mark.unit
+def test_two_streams_get_gae_each_and_one_update_over_both(rollouts):
+    # Stream 0 is the terminal rollout above, stream 1 the same transitions with the
+    # truncated end after t1; each is bootstrapped by its own last state (V = 6 and V = 2),
+    # and neither chain runs into the other.
+    learner = PPOLearner(GAE_CFG, streams=2)
+    _value_is_first_input(learner.model)
+    for t in range(4):
+        _push_to(learner, 0, t, done=t == 1)
+        assert not learner.ready()
+        if t == 1:
+            _push_to(learner, 1, 0)
+            _push_to(learner, 1, 1)
+            assert learner.cut(8.0, stream=1) is True
+        if t == 3:
+            _push_to(learner, 1, 2)
+            _push_to(learner, 1, 3)
+    assert learner.stream_full(0) and learner.stream_full(1) and learner.ready()
+    with pytest.raises(CurlaAgentError, match='one last_obs per stream'):
+        learner.update([_obs(6.0)])
+    metrics = learner.update([_obs(6.0), _obs(2.0)])
+    [rollout] = rollouts
+    # stream 1 bootstraps t3 with V = 2: delta_3 = 1 + 0.5 * 2 - 0 = 2, t2: 1 + 0.25 * 2
+    np.testing.assert_array_equal(rollout.obs[:, 0].numpy(), VALUES + VALUES)
+    np.testing.assert_array_equal(rollout.advantages.numpy(),
+                                  TERMINAL_ADV + [1.5, 2.0, 1.5, 2.0])
+    np.testing.assert_array_equal(rollout.returns.numpy(),
+                                  TERMINAL_RET + [3.5, 6.0, 3.5, 2.0])
+    assert metrics['rollout_len'] == 8.0
+    assert metrics['mean_reward'] == (7.0 + 11.0) / 8  # stream 1's t1 reward is 6 after cut
+    assert len(learner.buffers[0]) == len(learner.buffers[1]) == 0
+
+
+@pytest.mark.unit
+def test_one_stream_learner_is_the_single_stream_learner():
+    # streams=1 takes the same path, same weights, same metrics as before streams existed
+    a, b = PPOLearner(GAE_CFG), PPOLearner(GAE_CFG, streams=1)
+    for learner in (a, b):
+        rng = np.random.default_rng(3)
+        for t in range(4):
+            obs = rng.normal(size=7).astype(np.float32)
+            act = learner.act(obs)
+            learner.add(obs, act.raw_action, act.log_prob, act.value, float(t), t == 2)
+    ma, mb = a.update(_obs(1.0)), b.update(_obs(1.0))
+    assert ma == mb
+    for pa, pb in zip(a.model.parameters(), b.model.parameters(), strict=True):
+        torch.testing.assert_close(pa, pb, rtol=0, atol=0)
+    with pytest.raises(CurlaAgentError, match='streams must be >= 1'):
+        PPOLearner(GAE_CFG, streams=0)
+
+
+def _push_to(learner, stream, t, done=False):
+    act = learner.act(_obs(VALUES[t]))
+    learner.add(_obs(VALUES[t]), act.raw_action, act.log_prob, act.value, REWARDS[t], done,
+                stream=stream)

@@ -59,15 +59,22 @@ def expected_clipped_action(mean, std, low, high):
 class PPOLearner:
     """Acts, stores transitions pushed to it, and runs a PPO-Clip update every horizon."""
 
-    def __init__(self, config: PPOConfig | None = None):
+    def __init__(self, config: PPOConfig | None = None, streams: int = 1):
+        """A learner for `streams` transition streams (rollout workers) and one policy.
+
+        Each stream gets its own rollout of `horizon` transitions and its own GAE; an update
+        runs over all of them (`streams * horizon` transitions, minibatches of `batch_size`),
+        as SB3's `n_envs`.
+        """
+        if int(streams) < 1:
+            raise CurlaAgentError(f'streams must be >= 1, got {streams}')
         self.config = (config or PPOConfig()).validate()
         self.generator = torch.Generator().manual_seed(self.config.seed)
         self.model = ActorCritic(self.config, self.generator)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.config.lr,
                                           eps=self.config.adam_eps, fused=True)
-        self.buffer = RolloutBuffer(
-            self.config.horizon, self.config.obs_dim, self.config.action_dim
-        )
+        self.buffers = [RolloutBuffer(self.config.horizon, self.config.obs_dim,
+                                      self.config.action_dim) for _ in range(int(streams))]
         self.n_updates = 0
         self.n_transitions = 0
         self._low_t = torch.tensor(self.config.action_low, dtype=torch.float32)
@@ -120,35 +127,81 @@ class PPOLearner:
 
     # -- push API -------------------------------------------------------------------------
 
+    @property
+    def streams(self) -> int:
+        """Number of transition streams (rollout workers)."""
+        return len(self.buffers)
+
+    @property
+    def buffer(self) -> RolloutBuffer:
+        """The rollout of stream 0 (the only one with a single stream)."""
+        return self.buffers[0]
+
     def add(self, obs, raw_action, log_prob: float, value: float, reward: float,
-            done: bool) -> None:
+            done: bool, stream: int = 0) -> None:
         """Store transition (s_t, a_t, log pi(a_t|s_t), V(s_t), r_{t+1}, done_{t+1})."""
-        self.buffer.add(obs, raw_action, log_prob, value, reward, done)
+        self.buffers[stream].add(obs, raw_action, log_prob, value, reward, done)
         self.n_transitions += 1
 
-    def cut(self, bootstrap_value: float) -> bool:
+    def cut(self, bootstrap_value: float, stream: int = 0) -> bool:
         """Truncate the chain after the last stored transition (see RolloutBuffer.cut)."""
-        return self.buffer.cut(bootstrap_value, self.config.gamma)
+        return self.buffers[stream].cut(bootstrap_value, self.config.gamma)
+
+    def stream_full(self, stream: int = 0) -> bool:
+        """True when that stream holds its full horizon (it waits for the update)."""
+        return self.buffers[stream].full()
 
     def ready(self) -> bool:
-        """True when a full horizon of transitions is stored."""
-        return self.buffer.full()
+        """True when every stream holds a full horizon of transitions."""
+        return all(buf.full() for buf in self.buffers)
 
-    def update(self, last_obs: np.ndarray | None = None) -> dict[str, float]:
-        """Run one PPO update over the stored rollout, clear it, return the metrics.
+    def update(self, last_obs=None) -> dict[str, float]:
+        """Run one PPO update over the stored rollouts, clear them, return the metrics.
 
-        `last_obs` is the state after the last transition, bootstrapped with V(last_obs)
-        unless that transition ended its episode (then it may be None).
+        `last_obs` is the state after each stream's last transition, bootstrapped with its
+        value unless that transition ended its episode (then it may be None): one
+        observation with a single stream, a sequence of one per stream (items may be None)
+        with several. GAE runs per stream; the update sees the streams one after another.
         """
-        buf = self.buffer
-        n = len(buf)
-        if n == 0:
+        if self.streams == 1:
+            last_obs = [last_obs]
+        elif last_obs is None:
+            last_obs = [None] * self.streams
+        if len(last_obs) != self.streams:
+            raise CurlaAgentError(f'update() needs one last_obs per stream ({self.streams}), '
+                                  f'got {len(last_obs)}')
+        parts = [self._stream_rollout(k, buf, obs)
+                 for k, (buf, obs) in enumerate(zip(self.buffers, last_obs, strict=True))
+                 if len(buf)]
+        if not parts:
             raise CurlaAgentError('update() needs at least one transition; add() some first')
+        values = np.concatenate([part[1] for part in parts])
+        returns = np.concatenate([part[2] for part in parts])
+        rewards = np.concatenate([part[3] for part in parts])
+        rollout = Rollout(*(torch.cat([part[0][i] for part in parts])
+                            for i in range(len(Rollout._fields))))
+        metrics = ppo_update(self.model, self.optimizer, rollout, self.config, self.generator)
+        self.n_updates += 1
+        metrics.update(
+            std=float(self.model.std().detach().mean()),
+            explained_variance=explained_variance(values, returns),
+            rollout_len=float(len(values)),
+            mean_reward=float(rewards.mean()),
+            n_updates=float(self.n_updates),
+            n_transitions=float(self.n_transitions),
+        )
+        for buf in self.buffers:
+            buf.clear()
+        return metrics
+
+    def _stream_rollout(self, stream: int, buf: RolloutBuffer, last_obs):
+        """(Rollout, values, returns, rewards) of one stream's stored transitions."""
+        n = len(buf)
         last_done = bool(buf.dones[n - 1])
         if last_obs is None and not last_done:
             raise CurlaAgentError(
-                'update() needs last_obs (the state after the last transition) unless that '
-                'transition ended its episode'
+                f'update() needs last_obs of stream {stream} (the state after its last '
+                'transition) unless that transition ended its episode'
             )
         last_value = 0.0 if last_done else self.value(last_obs)
         values = buf.values[:n].astype(np.float64)
@@ -163,18 +216,7 @@ class PPOLearner:
             advantages=torch.from_numpy(advantages.astype(np.float32)),
             returns=torch.from_numpy(returns.astype(np.float32)),
         )
-        metrics = ppo_update(self.model, self.optimizer, rollout, self.config, self.generator)
-        self.n_updates += 1
-        metrics.update(
-            std=float(self.model.std().detach().mean()),
-            explained_variance=explained_variance(values, returns),
-            rollout_len=float(n),
-            mean_reward=float(buf.rewards[:n].mean()),
-            n_updates=float(self.n_updates),
-            n_transitions=float(self.n_transitions),
-        )
-        buf.clear()
-        return metrics
+        return rollout, values, returns, buf.rewards[:n]
 
     # -- checkpoints ----------------------------------------------------------------------
 
@@ -212,7 +254,8 @@ class PPOLearner:
         self.generator.set_state(state['generator'])
         self.n_updates = int(state['n_updates'])
         self.n_transitions = int(state['n_transitions'])
-        self.buffer.clear()
+        for buf in self.buffers:
+            buf.clear()
 
     def save(self, path: str | os.PathLike, extra: dict | None = None):
         """Write a checkpoint atomically; `extra` adds caller counters (episodes, ...)."""
