@@ -487,14 +487,15 @@ def train_ours(steps: int, seed: int, overrides: dict, out: Path | None,
     import torch
 
     from curla_agent.online import AgentMode, OnlineAgent, agent_configs
+    from curla_sim.configtools import config_to_dict
     from curla_trainer.inprocess import run_episode
 
     torch.set_num_threads(1)
     ppo, online = agent_configs({'seed': seed})
-    ppo = dataclasses.replace(ppo, **overrides).validate()
+    ppo = dataclasses.replace(ppo, **overrides)
     agent = OnlineAgent(ppo, online, AgentMode.TRAIN)
     world, encoder, core = build_cores(seed)
-    settings = dataclasses.asdict(ppo)
+    settings = config_to_dict(ppo)
     header = {**header, 'settings': {**settings, 'measurement_scale':
                                      list(online.measurement_scale)},
               'ours_overrides': overrides}

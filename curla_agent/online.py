@@ -30,6 +30,7 @@ from curla_agent.errors import CheckpointError, ConfigError
 from curla_agent.ppo.checkpoint import load_checkpoint, save_checkpoint
 from curla_agent.ppo.config import PPOConfig
 from curla_agent.ppo.learner import PPOLearner
+from curla_sim.configtools import coerce_fields, config_from_dict, parse_enum
 
 POLICY_FORMAT = 'curla_agent.policy/1'
 """A shipped policy: the acting networks' weights (float16) and the settings they need."""
@@ -51,15 +52,6 @@ class AgentMode(enum.Enum):
     TRAIN = 'train'
     EVAL = 'eval'
 
-    @classmethod
-    def from_name(cls, name: str) -> 'AgentMode':
-        """Parse 'train' or 'eval' (any case)."""
-        try:
-            return cls(str(name).strip().lower())
-        except ValueError:
-            valid = ', '.join(repr(m.value) for m in cls)
-            raise ConfigError(f'unknown agent mode {name!r}; valid modes: {valid}') from None
-
 
 @dataclass(frozen=True)
 class OnlineConfig:
@@ -71,6 +63,9 @@ class OnlineConfig:
     update_at_episode_end: bool = False
     """Also update on every done with a partial rollout, as the reference code does; ours
     updates every full horizon only, across episode boundaries (CleanRL / SB3 style)."""
+
+    def __post_init__(self):
+        coerce_fields(self)
 
 
 # PPOConfig fields that are agent parameters (fixed once the networks are built).
@@ -246,7 +241,7 @@ class OnlineAgent:
         or 'mean' (clip(mean), the paper's greedy action); None or '' = the policy's own
         `eval_expected_action`. It changes nothing a checkpoint or policy file holds.
         """
-        mode = mode if isinstance(mode, AgentMode) else AgentMode.from_name(mode)
+        mode = parse_enum(AgentMode, mode)
         if eval_action not in EVAL_ACTIONS + ('', None):
             valid = ', '.join(repr(a) for a in EVAL_ACTIONS)
             raise ConfigError(f'unknown evaluation action {eval_action!r}; valid: {valid}')
@@ -278,10 +273,8 @@ class OnlineAgent:
         checkpoint is not needed to act and is not loaded.
         """
         state = read_policy(path)
-        ppo = dataclasses.replace(ppo_config_from_dict(state['config']), **ppo_overrides)
-        online = state.get('online') or {}
-        online = OnlineConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                 for k, v in online.items()})
+        ppo = dataclasses.replace(config_from_dict(PPOConfig, state['config']), **ppo_overrides)
+        online = config_from_dict(OnlineConfig, state.get('online') or {})
         agent = cls(ppo, online, mode, warn=warn)
         try:
             agent.learner.model.load_state_dict(
@@ -299,15 +292,6 @@ class OnlineAgent:
         self._pending = None
         self._last_step = None
         self._last_action = None
-
-
-def ppo_config_from_dict(data: dict) -> PPOConfig:
-    """PPOConfig from a checkpoint's config dict (lists back to tuples; unknown keys fail)."""
-    fields = {f.name for f in dataclasses.fields(PPOConfig)}
-    unknown = set(data) - fields
-    if unknown:
-        raise CheckpointError(f'unknown PPO settings {sorted(unknown)} in the file')
-    return PPOConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
 
 
 def read_policy(path: str | os.PathLike) -> dict:

@@ -43,8 +43,8 @@ from dataclasses import asdict, dataclass, field
 from enum import Enum
 from typing import Any
 
-from curla_trainer.configio import config_from_dict, config_to_dict
-from curla_trainer.errors import ConfigError, CurlaTrainerError, enum_from
+from curla_sim.configtools import coerce_fields, config_from_dict, config_to_dict, parse_enum
+from curla_trainer.errors import ConfigError, CurlaTrainerError
 from curla_trainer.rewards import DEFAULT_CONFIG, RewardConfig, RewardKind, StepReward
 
 EVAL_SEED_OFFSET = 1_000_000
@@ -119,9 +119,6 @@ def agent_spec(name: str) -> AgentSpec:
         raise ConfigError(f'unknown agent {name!r}; valid agents: {valid}') from None
 
 
-_ENUM_FIELDS = {'switch_mode': SwitchMode, 'start_policy': StartPolicy}
-
-
 @dataclass(frozen=True)
 class CurriculumConfig:
     """The training protocol (paper section 5) and our additions."""
@@ -167,8 +164,7 @@ class CurriculumConfig:
     switch the agent's action per episode (the in-process loop does)."""
 
     def __post_init__(self):
-        for name, enum_cls in _ENUM_FIELDS.items():
-            object.__setattr__(self, name, enum_from(enum_cls, getattr(self, name)))
+        coerce_fields(self)
         object.__setattr__(self, 'eval_actions', parse_eval_actions(self.eval_actions))
         for name in ('train_episodes', 'switch_episode', 'eval_every', 'traffic',
                      'gate_min_episode', 'base_seed', 'total_steps', 'switch_step',
@@ -298,7 +294,7 @@ class StartPoints:
         track_length_m: float | None = None,
         checkpoint_s: float = 0.0,
     ):
-        self.policy = enum_from(StartPolicy, policy)
+        self.policy = parse_enum(StartPolicy, policy)
         self.spacing_m = float(spacing_m)
         if track_length_m is not None and not track_length_m > 0.0:
             raise ConfigError(f'track_length_m must be > 0 or None, got {track_length_m}')

@@ -31,7 +31,8 @@ from dataclasses import asdict, dataclass, fields
 from enum import Enum
 from typing import NamedTuple
 
-from curla_trainer.errors import ConfigError, CurlaTrainerError, enum_from
+from curla_sim.configtools import parse_enum
+from curla_trainer.errors import ConfigError, CurlaTrainerError
 
 # Tolerance on the low-speed duration: sim times are sums of float periods.
 _TIME_EPS = 1e-9
@@ -211,7 +212,7 @@ class EpisodeRecord:
     the share of states in contact is contact_steps / (steps + 1)."""
 
     def __post_init__(self):
-        self.termination = enum_from(Termination, self.termination)
+        self.termination = parse_enum(Termination, self.termination)
 
     def as_row(self) -> dict:
         """Field name -> plain value (the termination as its string)."""
@@ -339,7 +340,7 @@ class EpisodeTracker:
     def abort(self, reason: Termination = Termination.ABORTED) -> None:
         """End the episode from outside (keeps the counters for the record)."""
         if not self.done:
-            self.reason = enum_from(Termination, reason)
+            self.reason = parse_enum(Termination, reason)
 
     def record(
         self,

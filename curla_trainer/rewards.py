@@ -29,9 +29,9 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
-from curla_trainer.configio import config_from_dict, config_to_dict
+from curla_sim.configtools import coerce_fields, config_from_dict, config_to_dict, parse_enum
 from curla_trainer.episode import Termination
-from curla_trainer.errors import ConfigError, CurlaTrainerError, enum_from
+from curla_trainer.errors import ConfigError, CurlaTrainerError
 
 
 class RewardInputError(CurlaTrainerError, ValueError):
@@ -100,14 +100,6 @@ class RewardKind(Enum):
     """Eq 2: r' = r_alpha * r_d * r_v' + r_c (CuRLA and One-Fold CL)."""
 
 
-_ENUM_FIELDS = {
-    'speed_form': SpeedForm,
-    'high_form': HighForm,
-    'above_max': AboveMax,
-    'terminal': TerminalPenalty,
-    'collision_mode': CollisionMode,
-}
-
 
 @dataclass(frozen=True)
 class RewardConfig:
@@ -137,8 +129,7 @@ class RewardConfig:
     """Intensity seen by eq 9: this step's (default) or the last one, sticky (reference)."""
 
     def __post_init__(self):
-        for name, enum_cls in _ENUM_FIELDS.items():
-            object.__setattr__(self, name, enum_from(enum_cls, getattr(self, name)))
+        coerce_fields(self)
         if not 0.0 < self.v_min_kmh < self.v_target_kmh < self.v_max_kmh:
             raise ConfigError(
                 'RewardConfig: need 0 < v_min_kmh < v_target_kmh < v_max_kmh, got '
@@ -313,7 +304,7 @@ class StepReward:
         penalty: bool,
         config: RewardConfig = DEFAULT_CONFIG,
     ):
-        self.kind = enum_from(RewardKind, kind)
+        self.kind = parse_enum(RewardKind, kind)
         self.penalty = bool(penalty) and self.kind is RewardKind.REVISED
         self.config = config
         self._held_intensity = 0.0

@@ -134,7 +134,7 @@ def test_mode_switch_and_names():
     a.on_step(LAT, MEAS, 1.0, False, 1)
     a.set_mode('eval')
     assert a._pending is None and a.learner.buffer.dones[0] == 1
-    with pytest.raises(ConfigError, match="valid modes: 'train', 'eval'"):
+    with pytest.raises(ConfigError, match="AgentMode: unknown value 'explore'; valid: 'train'"):
         a.set_mode('explore')
     with pytest.raises(ConfigError, match='measurement_scale'):
         OnlineAgent(TINY, OnlineConfig(measurement_scale=(1.0,)))

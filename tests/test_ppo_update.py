@@ -13,6 +13,7 @@ from curla_agent.ppo import (
     normalize_advantages,
     ppo_loss,
 )
+from curla_agent.ppo.config import ActionDistribution
 from curla_agent.ppo.update import LOSS_TERMS
 
 torch.set_num_threads(1)
@@ -83,7 +84,7 @@ def test_advantages_normalized_per_rollout():
 
 def autograd_loss(head, value, log_std, actions, old_log_probs, adv, returns, config):
     """The PPO loss written with torch ops, differentiated by autograd: the oracle."""
-    if config.action_distribution == 'squashed':
+    if config.action_distribution is ActionDistribution.SQUASHED:
         mean = head
     else:
         low, high = torch.tensor(config.action_low), torch.tensor(config.action_high)
@@ -376,8 +377,8 @@ def test_squashed_policy_maps_samples_through_tanh_and_acts_with_tanh_of_mu():
     assert act.log_prob == pytest.approx(want, abs=1e-5)
     fill(squashed)                     # the update runs on raw actions, as with clipping
     assert np.isfinite(squashed.update(np.ones(6, np.float32))['policy_loss'])
-    with pytest.raises(ConfigError, match="action_distribution must be one of clipped, "
-                                          "squashed, got 'beta'"):
+    with pytest.raises(ConfigError, match="ActionDistribution: unknown value 'beta'; "
+                                          "valid: 'clipped', 'squashed'"):
         PPOLearner(dataclasses.replace(TINY, action_distribution='beta'))
 
 

@@ -42,7 +42,7 @@ def test_defaults_are_table_1():
 
 @pytest.mark.unit
 def test_bad_target_names_the_valid_ones():
-    with pytest.raises(ConfigError, match='rgb, segmentation'):
+    with pytest.raises(ConfigError, match="unknown value 'depth'; valid: 'rgb', 'segmentation'"):
         VAEConfig(target='depth')
     with pytest.raises(ConfigError, match='z_dim'):
         VAEConfig(z_dim=0)
@@ -325,7 +325,7 @@ def test_onnxruntime_backend_matches_the_torch_module(tmp_path):
     assert not np.allclose(fast(frames[0]), fast(frames[1]))  # it does look at the frame
     with pytest.raises(EncoderInputError):
         fast(frames[0].astype(np.float32))
-    with pytest.raises(CurlaAgentError, match='use one of: onnxruntime, torch'):
+    with pytest.raises(CurlaAgentError, match="valid: 'onnxruntime', 'torch'"):
         load_encoder(path=paths['encoder'], backend='tensorrt')
 
 

@@ -2,11 +2,30 @@
 
 import math
 from dataclasses import dataclass
+from enum import Enum
 
-from curla_agent.errors import ConfigError
+from curla_sim.configtools import check, coerce_fields
 
-ACTION_DISTRIBUTIONS = ('clipped', 'squashed')
-ADVANTAGE_NORMS = ('rollout', 'minibatch', 'none')
+
+class ActionDistribution(Enum):
+    """How a Gaussian sample becomes the env's action (`PPOConfig.action_distribution`)."""
+
+    CLIPPED = 'clipped'
+    """The reference: a tanh-mapped mean, the env gets clip(raw)."""
+    SQUASHED = 'squashed'
+    """Ours, an option: an unbounded mean, the env gets the box mapped through tanh(raw)."""
+
+
+class AdvantageNorm(Enum):
+    """Over what advantages are normalised to zero mean, unit std."""
+
+    ROLLOUT = 'rollout'
+    """The whole rollout (the reference code)."""
+    MINIBATCH = 'minibatch'
+    """Each minibatch (SB3 and CleanRL)."""
+    NONE = 'none'
+    """Not at all."""
+
 
 @dataclass(frozen=True)
 class PPOConfig:
@@ -53,7 +72,7 @@ class PPOConfig:
     """Evaluation acts with E[clip(a)], the mean of the clipped Gaussian actually executed;
     False = clip(mean), the reference. The clipped mean can sit at a bound while the samples
     drive (measured: mean throttle 0.002, a parked car; docs/results/long-curla.md)."""
-    action_distribution: str = 'clipped'
+    action_distribution: ActionDistribution = ActionDistribution.CLIPPED
     """'clipped' (the reference): raw ~ N(mean, std) with a tanh-mapped mean, the env gets
     clip(raw). 'squashed' (ours, an option): raw ~ N(mu, std) with an unbounded mu, the env
     gets the box mapped through tanh(raw), and evaluation acts with tanh(mu), the median of
@@ -61,30 +80,15 @@ class PPOConfig:
     depends on raw alone, so PPO's ratio is the Gaussian one of raw in both cases."""
     seed: int = 0
     """Seed of weight init, action sampling and minibatch shuffling (ours)."""
-    advantage_norm: str = 'rollout'
+    advantage_norm: AdvantageNorm = AdvantageNorm.ROLLOUT
     """Advantages normalised to zero mean, unit std over the whole rollout ('rollout', the
     reference code), over each minibatch ('minibatch', SB3 and CleanRL), or not ('none')."""
     adam_eps: float = 1e-8
     """Adam's epsilon (the reference code's TF default 1e-8; SB3 and CleanRL use 1e-5)."""
 
-    @property
-    def obs_dim(self) -> int:
-        """Size of the policy input: latent plus measurements."""
-        return self.z_dim + self.n_measurements
-
-    @property
-    def action_dim(self) -> int:
-        """Number of action components."""
-        return len(self.action_low)
-
-    @property
-    def n_minibatches(self) -> int:
-        """Minibatches per epoch over a full rollout (the last one may be smaller)."""
-        return math.ceil(self.horizon / self.batch_size)
-
-    def validate(self) -> 'PPOConfig':
-        """Raise ConfigError naming the valid range for the first bad field; return self."""
-        checks = (
+    def __post_init__(self):
+        coerce_fields(self)
+        check(PPOConfig, (
             (self.batch_size >= 1, f'batch_size must be >= 1, got {self.batch_size}'),
             (self.horizon >= 1, f'horizon must be >= 1, got {self.horizon}'),
             (self.epochs >= 1, f'epochs must be >= 1, got {self.epochs}'),
@@ -106,19 +110,24 @@ class PPOConfig:
             (all(lo < hi for lo, hi in zip(self.action_low, self.action_high, strict=False)),
              f'every action_low must be < action_high, got {self.action_low} '
              f'and {self.action_high}'),
-            (self.action_distribution in ACTION_DISTRIBUTIONS,
-             f'action_distribution must be one of {", ".join(ACTION_DISTRIBUTIONS)}, got '
-             f'{self.action_distribution!r}'),
-            (self.advantage_norm in ADVANTAGE_NORMS,
-             f'advantage_norm must be one of {", ".join(ADVANTAGE_NORMS)}, got '
-             f'{self.advantage_norm!r}'),
             (self.adam_eps > 0.0, f'adam_eps must be > 0, got {self.adam_eps}'),
             (len(self.pi_hidden) >= 1 and len(self.vf_hidden) >= 1
              and min(self.pi_hidden + self.vf_hidden) >= 1,
              f'pi_hidden and vf_hidden need >= 1 layer of >= 1 unit, got {self.pi_hidden} '
              f'and {self.vf_hidden}'),
-        )
-        for ok, message in checks:
-            if not ok:
-                raise ConfigError(message)
-        return self
+        ))
+
+    @property
+    def obs_dim(self) -> int:
+        """Size of the policy input: latent plus measurements."""
+        return self.z_dim + self.n_measurements
+
+    @property
+    def action_dim(self) -> int:
+        """Number of action components."""
+        return len(self.action_low)
+
+    @property
+    def n_minibatches(self) -> int:
+        """Minibatches per epoch over a full rollout (the last one may be smaller)."""
+        return math.ceil(self.horizon / self.batch_size)

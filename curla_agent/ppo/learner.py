@@ -1,6 +1,5 @@
 """The PPO learner with a push API: `add`, `ready`, `update`. It never steps an env."""
 
-import dataclasses
 import os
 from typing import NamedTuple
 
@@ -13,6 +12,7 @@ from curla_agent.ppo.checkpoint import load_checkpoint, save_checkpoint
 from curla_agent.ppo.config import PPOConfig
 from curla_agent.ppo.policy import HALF_LOG_2PI, ActorCritic
 from curla_agent.ppo.update import Rollout, ppo_update
+from curla_sim.configtools import config_to_dict
 
 # Config fields a checkpoint must agree on to be loaded: the tensor shapes, and what the
 # mean head's output means. Checkpoints from before a field existed count as its default.
@@ -60,7 +60,7 @@ class PPOLearner:
     """Acts, stores transitions pushed to it, and runs a PPO-Clip update every horizon."""
 
     def __init__(self, config: PPOConfig | None = None):
-        self.config = (config or PPOConfig()).validate()
+        self.config = config or PPOConfig()
         self.generator = torch.Generator().manual_seed(self.config.seed)
         self.model = ActorCritic(self.config, self.generator)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.config.lr,
@@ -182,7 +182,7 @@ class PPOLearner:
         """Everything needed to resume: weights, optimizer, RNG, counters, config."""
         return {
             'format': 'curla_agent.ppo/1',
-            'config': dataclasses.asdict(self.config),
+            'config': config_to_dict(self.config),
             'model': self.model.state_dict(),
             'optimizer': self.optimizer.state_dict(),
             'generator': self.generator.get_state(),
@@ -198,7 +198,7 @@ class PPOLearner:
                 "expected 'curla_agent.ppo/1')"
             )
         saved = {**_MATCH_DEFAULTS, **state['config']}
-        mine = dataclasses.asdict(self.config)
+        mine = config_to_dict(self.config)
         wrong = {k: (saved.get(k), mine[k]) for k in _MATCH_FIELDS
                  if tuple_if_list(saved.get(k)) != tuple_if_list(mine[k])}
         if wrong:

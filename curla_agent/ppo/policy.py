@@ -5,7 +5,7 @@ import math
 import torch
 from torch import nn
 
-from curla_agent.ppo.config import PPOConfig
+from curla_agent.ppo.config import ActionDistribution, PPOConfig
 
 HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 HALF_LOG_2PI_E = 0.5 * math.log(2.0 * math.pi * math.e)
@@ -42,7 +42,7 @@ class ActorCritic(nn.Module):
         # low + (t + 1) / 2 * (high - low) == center + half_range * t: one fused op.
         self.register_buffer('action_center', (high + low) / 2)
         self.register_buffer('action_half_range', (high - low) / 2)
-        self.squashed = config.action_distribution == 'squashed'
+        self.squashed = config.action_distribution is ActionDistribution.SQUASHED
         self._init_weights(config, generator)
 
     def _init_weights(self, config: PPOConfig, generator: torch.Generator | None) -> None:

@@ -12,7 +12,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from curla_agent.ppo.config import PPOConfig
+from curla_agent.ppo.config import AdvantageNorm, PPOConfig
 from curla_agent.ppo.policy import ActorCritic
 
 LOSS_TERMS = ('policy_loss', 'value_loss', 'entropy', 'approx_kl', 'clip_fraction', 'loss')
@@ -73,7 +73,7 @@ def ppo_update(model: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Ro
     """Run `epochs` passes of shuffled minibatches; return the mean of each loss term."""
     n = rollout.obs.shape[0]
     advantages = rollout.advantages
-    if config.advantage_norm == 'rollout':
+    if config.advantage_norm is AdvantageNorm.ROLLOUT:
         advantages = torch.from_numpy(normalize_advantages(advantages.numpy()))
     totals = dict.fromkeys(LOSS_TERMS, 0.0)
     count = 0
@@ -82,7 +82,7 @@ def ppo_update(model: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Ro
         for start in range(0, n, config.batch_size):
             mb = order[start:start + config.batch_size]
             mb_advantages = advantages[mb]
-            if config.advantage_norm == 'minibatch' and len(mb) > 1:
+            if config.advantage_norm is AdvantageNorm.MINIBATCH and len(mb) > 1:
                 mb_advantages = (mb_advantages - mb_advantages.mean()) / (
                     mb_advantages.std() + 1e-8)
             loss, terms = ppo_loss(model, rollout.obs[mb], rollout.actions[mb],

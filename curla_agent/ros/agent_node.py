@@ -32,6 +32,7 @@ from curla_agent.online import (
     agent_params_defaults,
 )
 from curla_agent.ros.latent_msgs import ImageMessageError, agent_latent
+from curla_sim.configtools import parse_enum
 from curla_sim.ros import topics
 from curla_sim.ros.common import (
     exit_logger,
@@ -73,7 +74,7 @@ class AgentNode(Node):
             self.declare_parameter(name, default)
 
         p = self._param
-        mode = AgentMode.from_name(p('mode'))
+        mode = parse_enum(AgentMode, p('mode'))
         if p('policy_file'):
             # A trained policy to act with: its own file says what networks it needs.
             self.agent = OnlineAgent.from_file(p('policy_file'), mode,
@@ -238,7 +239,7 @@ class AgentNode(Node):
         for param in params:
             if param.name == 'mode':
                 try:
-                    mode = AgentMode.from_name(param.value)
+                    mode = parse_enum(AgentMode, param.value)
                 except CurlaAgentError as exc:
                     return SetParametersResult(successful=False, reason=str(exc))
             elif param.name == 'eval_action':

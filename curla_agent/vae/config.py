@@ -1,9 +1,10 @@
 """Configuration of the VAE that turns a 160x80 camera frame into the agent's latent (Table 1)."""
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from enum import Enum
 
 from curla_agent.errors import ConfigError
+from curla_sim.configtools import coerce_fields, config_from_dict, config_to_dict
 
 
 class Target(Enum):
@@ -14,17 +15,6 @@ class Target(Enum):
     SEGMENTATION = 'segmentation'
     """The simulator's class-id mask, K class logits with per-pixel cross-entropy (ours; the
     reference code reconstructs the mask as one channel of class ids with BCE)."""
-
-    @classmethod
-    def from_name(cls, name: 'str | Target') -> 'Target':
-        """Parse 'rgb' or 'segmentation' (the CLI / YAML edge)."""
-        if isinstance(name, Target):
-            return name
-        try:
-            return cls(str(name).lower())
-        except ValueError:
-            valid = ', '.join(t.value for t in cls)
-            raise ConfigError(f'unknown VAE target {name!r}; valid: {valid}') from None
 
 
 @dataclass(frozen=True)
@@ -65,7 +55,7 @@ class VAEConfig:
     """Torch CPU threads for training: 2 on a 2-core box, never more (3-10x slower there)."""
 
     def __post_init__(self):
-        object.__setattr__(self, 'target', Target.from_name(self.target))
+        coerce_fields(self)
         object.__setattr__(self, 'filters', tuple(int(f) for f in self.filters))
         checks = {
             'z_dim': self.z_dim >= 1,
@@ -96,16 +86,11 @@ class VAEConfig:
 
     def to_dict(self) -> dict:
         """Plain JSON / weights_only-safe values (the Enum becomes its name)."""
-        out = asdict(self)
-        out['target'] = self.target.value
+        out = config_to_dict(self)
         out['filters'] = list(self.filters)
         return out
 
     @classmethod
     def from_dict(cls, values: dict) -> 'VAEConfig':
         """Inverse of `to_dict`; unknown keys are an error that lists the valid ones."""
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - names)
-        if unknown:
-            raise ConfigError(f'unknown VAEConfig keys {unknown}; valid: {sorted(names)}')
-        return cls(**values)
+        return config_from_dict(cls, values)

@@ -20,6 +20,7 @@ from curla_agent.errors import CurlaAgentError
 from curla_agent.vae.config import Target, VAEConfig
 from curla_agent.vae.model import ConvEncoder
 from curla_agent.vae.weights_io import read, shipped_path
+from curla_sim.configtools import parse_enum
 
 # Frames arrive as read-only views of message buffers (np.frombuffer); the encoder only
 # reads them, so torch's warning about non-writable arrays does not apply.
@@ -35,16 +36,6 @@ class Backend(Enum):
 
     ONNXRUNTIME = 'onnxruntime'
     TORCH = 'torch'
-
-    @classmethod
-    def from_name(cls, name: 'str | Backend') -> 'Backend':
-        """Parse a backend name; the error lists the valid ones."""
-        try:
-            return cls(name)
-        except ValueError:
-            valid = ', '.join(b.value for b in cls)
-            raise CurlaAgentError(f'encoder backend {name!r} is not valid; use one of: '
-                                  f'{valid}') from None
 
 
 def onnx_model(encoder: ConvEncoder, cfg: VAEConfig):
@@ -108,7 +99,7 @@ class Encoder:
     def __init__(self, encoder: ConvEncoder, cfg: VAEConfig, threads: int | None = 1,
                  backend: 'Backend | str' = Backend.ONNXRUNTIME):
         self.cfg = cfg
-        self.backend = Backend.from_name(backend)
+        self.backend = parse_enum(Backend, backend)
         self.shape = (cfg.image_height, cfg.image_width, 3)
         encoder = encoder.eval()
         if self.backend is Backend.ONNXRUNTIME:

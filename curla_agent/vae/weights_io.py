@@ -17,6 +17,7 @@ import torch
 from curla_agent.errors import CurlaAgentError
 from curla_agent.vae.config import Target, VAEConfig
 from curla_agent.vae.model import VAE
+from curla_sim.configtools import parse_enum
 
 FORMAT = 'curla-vae-weights'
 VERSION = 1
@@ -32,7 +33,7 @@ def shipped_path(target: 'Target | str', part: str = 'encoder') -> Path:
     """Path of the shipped weights of one target and part."""
     if part not in PARTS:
         raise WeightsError(f'unknown weights part {part!r}; valid: {", ".join(PARTS)}')
-    return WEIGHTS_DIR / f'{Target.from_name(target).value}_{part}.pt'
+    return WEIGHTS_DIR / f'{parse_enum(Target, target).value}_{part}.pt'
 
 
 def export(model: VAE, out_dir: Path, metrics: dict | None = None) -> dict[str, Path]:

@@ -18,6 +18,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_srvs.srv import Trigger
 
+from curla_sim.configtools import parse_enum
 from curla_sim.errors import CurlaSimError
 from curla_sim.ros import convert, topics
 from curla_sim.ros.common import (
@@ -44,15 +45,6 @@ class Mode(Enum):
 
     LOCKSTEP = 'lockstep'
     FREE_RUN = 'free_run'
-
-    @classmethod
-    def from_string(cls, name: str) -> 'Mode':
-        """Parse a mode name; the error lists the valid ones."""
-        try:
-            return cls(name)
-        except ValueError:
-            valid = ', '.join(m.value for m in cls)
-            raise ValueError(f'mode {name!r} is not valid; use one of: {valid}') from None
 
 
 _SIM, _CAM, _EP = SimConfig(), CameraConfig(), EpisodeConfig()
@@ -99,7 +91,7 @@ class SimNode(Node):
         self._timer = None
         self.drops = DropCounter()
         self._answered_ns: int | None = None  # stamp of the last control stepped on
-        self._apply_mode(Mode.from_string(self.get_parameter('mode').value))
+        self._apply_mode(parse_enum(Mode, self.get_parameter('mode').value))
         self.get_logger().info(
             f'track {p["track"]} ({self.world.track.length:.0f} m), '
             f'{self.world.config.control_period * 1e3:.0f} ms steps, '
@@ -122,7 +114,7 @@ class SimNode(Node):
                 episode[param.name] = value
             elif param.name == 'mode':
                 try:
-                    Mode.from_string(param.value)
+                    parse_enum(Mode, param.value)
                 except ValueError as exc:
                     return SetParametersResult(successful=False, reason=str(exc))
             elif param.name == 'rate_factor':
@@ -135,7 +127,7 @@ class SimNode(Node):
             return SetParametersResult(successful=False, reason=str(exc))
         for param in params:
             if param.name in ('mode', 'rate_factor'):
-                self._apply_mode(Mode.from_string(
+                self._apply_mode(parse_enum(Mode,
                     param.value if param.name == 'mode' else self.get_parameter('mode').value),
                     param.value if param.name == 'rate_factor' else None)
         return SetParametersResult(successful=True)
