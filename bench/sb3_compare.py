@@ -41,6 +41,8 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from curla_sim.track import DEFAULT_TRACK
+
 PLATEAU_M = 385.0
 """The 0.26-lap plateau: the distance to the 60 m curve (issue 15)."""
 PAST_CURVE_M = 500.0
@@ -90,7 +92,7 @@ def build_cores(seed: int, world=None, encoder=None):
     params = load_yaml(DEFAULT_PARAMS)
     sim_p = params['curla_sim']['ros__parameters']
     trainer_p = params['curla_trainer']['ros__parameters']
-    track = trainer_p.get('track', 'highway')
+    track = trainer_p.get('track', DEFAULT_TRACK)
     if encoder is None:
         encoder = load_encoder('segmentation', threads=1)
     if world is None:

@@ -1,6 +1,7 @@
 """`curla agent ...` subcommands (registered from curla_agent/cli.py); heavy imports lazy."""
 
 from curla_sim.report import print_result
+from curla_sim.track import DEFAULT_TRACK
 
 
 def register(subparsers) -> None:
@@ -47,7 +48,7 @@ def _export(args) -> int:
     target = encoder.get('target', 'segmentation')
     weights = Path(encoder.get('weights') or shipped_path(target))
     info = {'run': run.name, 'agent': trainer.get('agent', 'curla'),
-            'track': trainer.get('track', 'highway'), 'seed': trainer.get('seed', 0),
+            'track': trainer.get('track', DEFAULT_TRACK), 'seed': trainer.get('seed', 0),
             'encoder_target': target,
             'encoder_sha256': hashlib.sha256(weights.read_bytes()).hexdigest(),
             'note': args.note}

@@ -31,6 +31,7 @@ from curla_agent.ppo.checkpoint import load_checkpoint, save_checkpoint
 from curla_agent.ppo.config import PPOConfig
 from curla_agent.ppo.learner import PPOLearner
 from curla_sim.configtools import coerce_fields, config_from_dict, parse_enum
+from curla_sim.types import V_MAX_KMH
 
 POLICY_FORMAT = 'curla_agent.policy/1'
 """A shipped policy: the acting networks' weights (float16) and the settings they need."""
@@ -42,8 +43,8 @@ _LOG = logging.getLogger('curla_agent.online')
 EVAL_ACTIONS = ('expected', 'mean')
 """Evaluation actions: E[clip(a)] (ours, the default) or clip(mean) (the paper's greedy)."""
 
-# v_max of the speed reward (eq 7-8), 105 km/h, in m/s.
-V_MAX_MPS = 105.0 / 3.6
+V_MAX_MPS = V_MAX_KMH / 3.6
+"""v_max of the speed reward (eqs 7-8) in m/s: the speed measurement's scale."""
 
 
 class AgentMode(enum.Enum):

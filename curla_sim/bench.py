@@ -4,11 +4,12 @@ import time
 
 from curla_sim.driver import ScriptedDriver
 from curla_sim.env import CuRLALapEnv
+from curla_sim.track import DEFAULT_TRACK
 from curla_sim.types import EpisodeConfig
 from curla_sim.world import SimConfig, World
 
 
-def bench_env(steps: int, traffic: int, track: str = 'highway', rounds: int = 5,
+def bench_env(steps: int, traffic: int, track: str = DEFAULT_TRACK, rounds: int = 5,
               seed: int = 0) -> dict:
     """Time `steps` Env steps and `steps` bare renders, interleaved in `rounds` blocks.
 
@@ -54,7 +55,7 @@ def inprocess_loop(world: World, steps: int, driver: ScriptedDriver) -> float:
     return steps / (time.perf_counter() - t0)
 
 
-def make_world(traffic: int, track: str = 'highway') -> tuple[World, ScriptedDriver]:
+def make_world(traffic: int, track: str = DEFAULT_TRACK) -> tuple[World, ScriptedDriver]:
     """A world reset with `traffic` cars and a 60 km/h lane follower for it."""
     world = World(SimConfig(track=track))
     world.reset(EpisodeConfig(traffic=traffic))

@@ -3,6 +3,7 @@
 import argparse
 
 from curla_sim.report import print_result
+from curla_sim.track import DEFAULT_TRACK
 
 
 def register(subparsers) -> None:
@@ -13,7 +14,7 @@ def register(subparsers) -> None:
     bench = sub.add_parser('bench', help='steps/s of the Env vs the bare render (or via ROS)')
     bench.add_argument('--steps', type=int, default=1000, help='steps to time (default 1000)')
     bench.add_argument('--traffic', type=int, default=20, help='traffic cars (default 20)')
-    bench.add_argument('--track', default='highway', metavar='NAME|FILE',
+    bench.add_argument('--track', default=DEFAULT_TRACK, metavar='NAME|FILE',
                        help='registered track name or path to a .yaml track file '
                             '(default highway)')
     bench.add_argument('--ros', action='store_true',
@@ -23,7 +24,7 @@ def register(subparsers) -> None:
 
     snap = sub.add_parser('snapshot', help='write the camera, segmentation and chase views')
     snap.add_argument('--out', default='docs/images', help='output folder (default docs/images)')
-    snap.add_argument('--track', default='highway', metavar='NAME|FILE',
+    snap.add_argument('--track', default=DEFAULT_TRACK, metavar='NAME|FILE',
                       help='registered track name or path to a .yaml track file '
                            '(default highway)')
     snap.add_argument('--traffic', type=int, default=20)

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 from curla_sim.camera import CameraConfig
 from curla_sim.errors import ConfigError
+from curla_sim.track import DEFAULT_TRACK
 from curla_sim.traffic import TrafficConfig
 from curla_sim.vehicle import VehicleConfig
 
@@ -16,7 +17,7 @@ from curla_sim.vehicle import VehicleConfig
 class SimConfig:
     """Everything the world needs; the defaults are the paper's setup (160x80 camera)."""
 
-    track: str = 'highway'
+    track: str = DEFAULT_TRACK
     """Registered layout name (curla_sim.track.track_names()) or path to a YAML track file."""
     control_period: float = 0.05
     """Seconds of sim time per control step (20 Hz)."""

@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from curla_sim.track import DEFAULT_TRACK
 from curla_sim.types import Control, EpisodeConfig, StepResult, VehicleStatus
 from curla_sim.world import CameraConfig, SimConfig, World
 
@@ -31,7 +32,7 @@ class CuRLALapEnv(gym.Env):
 
     def __init__(
         self,
-        track: str | os.PathLike = 'highway',
+        track: str | os.PathLike = DEFAULT_TRACK,
         traffic: int = 0,
         seed: int | None = None,
         camera_size: tuple[int, int] = (160, 80),

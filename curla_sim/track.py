@@ -332,6 +332,9 @@ _LAYOUTS = {
     'chicane': (_chicane, 'held-out, 1.57 km: S-bends of 70-300 m in both directions'),
 }
 
+DEFAULT_TRACK = 'highway'
+"""The track everything drives unless told otherwise: the training lap."""
+
 _CACHE: dict[str, Track] = {}
 _FILE_CACHE: dict[str, tuple[int, Track]] = {}
 _FILE_KEYS = ('name', 'pieces', 'free')
@@ -352,7 +355,7 @@ def is_track_file(name_or_path) -> bool:
     return any(sep in text for sep in seps) or text.lower().endswith(('.yaml', '.yml'))
 
 
-def get_track(name_or_path: str | os.PathLike = 'highway') -> Track:
+def get_track(name_or_path: str | os.PathLike = DEFAULT_TRACK) -> Track:
     """The registered layout `name_or_path`, or the track file at that path (see is_track_file).
 
     Both are cached: registered tracks by name, files by resolved path and modification

@@ -9,6 +9,10 @@ import numpy as np
 # Order of the measurement vector the agent sees (paper section 3.1: throttle, steer, speed).
 MEASUREMENT_NAMES = ('steer', 'throttle', 'speed_mps')
 
+V_MAX_KMH = 105.0
+"""v_max of the paper's speed rewards (eqs 7-8), km/h: the trainer's reward default and the
+agent's speed scale both use it, so it lives here where both packages can see it."""
+
 
 class Control(NamedTuple):
     """One control command: steer in [-1, 1] (left positive), throttle and brake in [0, 1]."""

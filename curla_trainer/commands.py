@@ -7,6 +7,7 @@ come here: `train` and `graph` (the trainer side), `bag` (the recording side).
 
 import argparse
 
+from curla_sim.track import DEFAULT_TRACK
 from curla_trainer.metrics import METRICS_FILE
 from curla_trainer.study_commands import _register_study
 
@@ -208,7 +209,7 @@ def _eval(args) -> int:
 def _context(args, source) -> dict:
     from curla_trainer.launch import node_params
 
-    track = args.track or node_params(source.params, 'curla_trainer').get('track', 'highway')
+    track = args.track or node_params(source.params, 'curla_trainer').get('track', DEFAULT_TRACK)
     return {'agent': source.label, 'policy_file': str(source.policy_file),
             'curriculum_agent': source.agent, 'track': track,
             'traffic': args.traffic, 'action': args.action, 'seed': args.seed,
@@ -313,7 +314,7 @@ def _register_graph(subparsers) -> None:
     bench = sub.add_parser('bench', help='lockstep steps/s: graph vs the same loop in-process')
     bench.add_argument('--steps', type=int, default=1000, help='steps to time (default 1000)')
     bench.add_argument('--traffic', type=int, default=0, help='traffic cars (default 0)')
-    bench.add_argument('--track', default='highway')
+    bench.add_argument('--track', default=DEFAULT_TRACK)
     bench.add_argument('--weights', help='encoder weights (default: shipped segmentation)')
     bench.add_argument('--no-pin', action='store_true',
                        help="run the graph's nodes unpinned (default: curla train's CPU plan)")

@@ -18,6 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from curla_sim.track import DEFAULT_TRACK
 from curla_trainer import launch
 from curla_trainer.curriculum import EVAL_ACTIONS
 from curla_trainer.episode import EpisodeRecord
@@ -94,7 +95,7 @@ def eval_params(source: AgentSource, episodes: int, track: str | None = None,
 
     params = copy.deepcopy(source.params)
     trainer = launch.node_params(params, 'curla_trainer')
-    track = track or trainer.get('track', 'highway')
+    track = track or trainer.get('track', DEFAULT_TRACK)
     get_track(track)  # a bad name or file fails here, before any node starts
     trainer.update(agent=source.agent, track=track, traffic=int(traffic), laps=float(laps),
                    max_episode_steps=int(max_episode_steps), evaluate_episodes=int(episodes),

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
+from curla_sim.track import DEFAULT_TRACK
 from curla_sim.types import Control, EpisodeConfig
 from curla_sim.world import World
 from curla_trainer.episode import EpisodeRecord
@@ -101,7 +102,7 @@ def build_loop(params: dict, run_dir: Path | None = None, resume: bool = False,
         ppo, online = agent_configs(agent_p)  # it reads its own keys, the node's are ignored
         agent = OnlineAgent(ppo, online, AgentMode.TRAIN)
     config = trainer_config(trainer_p, switches_eval_action=True)  # run_episode does
-    world = World(SimConfig.from_params({**sim_p, 'track': trainer_p.get('track', 'highway')}))
+    world = World(SimConfig.from_params({**sim_p, 'track': trainer_p.get('track', DEFAULT_TRACK)}))
     try:
         if resume:
             core = TrainerCore.resume(config, world.track.length, run_dir)

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from enum import Enum
 
 from curla_sim.configtools import coerce_fields, config_from_dict, config_to_dict, parse_enum
+from curla_sim.types import V_MAX_KMH
 from curla_trainer.episode import Termination
 from curla_trainer.errors import ConfigError, CurlaTrainerError
 
@@ -113,7 +114,7 @@ class RewardConfig:
     """Minimum speed v_min, km/h (eqs 7-8)."""
     v_target_kmh: float = 60.0
     """Target speed v_target, km/h (eqs 7-8)."""
-    v_max_kmh: float = 105.0
+    v_max_kmh: float = V_MAX_KMH
     """Maximum speed v_max, km/h (eqs 7-8)."""
     speed_form: SpeedForm = SpeedForm.FIGURE
     """Eq 8 from v_min to v_target: the paper's figure (continuous, default) or as printed."""

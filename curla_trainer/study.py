@@ -51,6 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
+from curla_sim.track import DEFAULT_TRACK
 from curla_trainer.curriculum import AGENTS, PAPER_SWITCH_FRACTION
 from curla_trainer.episode import EpisodeRecord
 from curla_trainer.errors import ConfigError, CurlaTrainerError
@@ -243,7 +244,7 @@ def final_evaluation(run_dir: Path, episodes: int = 5, max_episode_steps: int = 
 
     source = evaluate.resolve_agent(str(run_dir))
     trainer = node_params(source.params, 'curla_trainer')
-    track = trainer.get('track', 'highway')
+    track = trainer.get('track', DEFAULT_TRACK)
     traffic = int(trainer.get('traffic', 20))
     head = {'run': str(run_dir), 'checkpoint': str(source.policy_file),
             'checkpoint_sha256': _sha256(Path(source.policy_file)),

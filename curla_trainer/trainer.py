@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from curla_sim.files import atomic_write_text
+from curla_sim.track import DEFAULT_TRACK
 from curla_trainer.curriculum import (
     Curriculum,
     CurriculumConfig,
@@ -52,7 +53,7 @@ class TrainerConfig:
     """Save the agent and the trainer state every this many finished episodes."""
     tensorboard: bool = True
     """Write TensorBoard scalars under runs/NAME/tb."""
-    track: str = 'highway'
+    track: str = DEFAULT_TRACK
     """Track the sim drives (recorded in the episode summaries for bag analysis)."""
 
     def __post_init__(self):
@@ -62,7 +63,7 @@ class TrainerConfig:
 
 _CUR, _RULES = CurriculumConfig(), EpisodeRules()
 TRAINER_PARAMS = {
-    'agent': 'curla', 'track': 'highway', 'train_episodes': _CUR.train_episodes,
+    'agent': 'curla', 'track': DEFAULT_TRACK, 'train_episodes': _CUR.train_episodes,
     'switch_episode': _CUR.switch_episode, 'eval_every': _CUR.eval_every,
     'eval_episodes': _CUR.eval_episodes, 'traffic': _CUR.traffic, 'seed': _CUR.base_seed,
     'switch_mode': _CUR.switch_mode.value, 'start_policy': _CUR.start_policy.value,

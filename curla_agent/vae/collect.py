@@ -28,6 +28,7 @@ import numpy as np
 
 from curla_agent.errors import ConfigError
 from curla_agent.vae import data
+from curla_sim.track import DEFAULT_TRACK
 
 
 @dataclass(frozen=True)
@@ -42,7 +43,7 @@ class CollectConfig:
     """Frames kept per episode (an episode is the unit of the train / val split)."""
     every: int = 4
     """Control steps between kept frames (20 Hz control: one frame per 0.2 s)."""
-    track: str = 'highway'
+    track: str = DEFAULT_TRACK
     """Simulator track (curla_sim.track.track_names())."""
     max_traffic: int = 10
     """Traffic episodes draw 1..max_traffic cars; the other half have none."""

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from curla_sim.report import print_result
+from curla_sim.track import DEFAULT_TRACK
 
 TARGETS = ('rgb', 'segmentation')
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -82,7 +83,7 @@ def register(subparsers) -> None:
 def _collect_args(p) -> None:
     p.add_argument('--images', type=int, default=10_000, help='total frames (paper: 10,000)')
     p.add_argument('--val-images', type=int, default=None, help='default: 10%% of --images')
-    p.add_argument('--track', default='highway')
+    p.add_argument('--track', default=DEFAULT_TRACK)
     p.add_argument('--traffic', type=int, default=10, help='max cars in traffic episodes')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--every', type=int, default=4, help='control steps between kept frames')

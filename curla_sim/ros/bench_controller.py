@@ -22,7 +22,7 @@ from curla_sim.ros.common import (
 )
 from curla_sim.ros.join import StampJoin
 from curla_sim.ros.procs import NodeProcess
-from curla_sim.track import get_track
+from curla_sim.track import DEFAULT_TRACK, get_track
 from curla_sim.types import VehicleStatus
 
 
@@ -58,7 +58,7 @@ class Controller(Node):
                                        {'steer': control.steer, 'throttle': control.throttle}))
 
 
-def bench_ros(steps: int, traffic: int, track: str = 'highway', warmup: int = 20) -> dict:
+def bench_ros(steps: int, traffic: int, track: str = DEFAULT_TRACK, warmup: int = 20) -> dict:
     """Lockstep steps/s through the sim node against the same loop in-process."""
     world, driver = make_world(traffic, track)
     inproc_a = inprocess_loop(world, steps // 2, driver)

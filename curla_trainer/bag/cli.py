@@ -6,6 +6,8 @@ Only argparse here at import time; every handler imports what it needs.
 import sys
 import warnings
 
+from curla_sim.track import DEFAULT_TRACK
+
 
 def register(subparsers) -> None:
     """Add `curla bag ...` to the top-level parser."""
@@ -165,7 +167,7 @@ def _track(args, analyses):
     from curla_sim.track import get_track
 
     name = args.track or next((a.summary['track'] for a in analyses if 'track' in a.summary),
-                              'highway')
+                              DEFAULT_TRACK)
     return get_track(name)
 
 

@@ -5,7 +5,9 @@
 # file to runs/NAME/params.yaml and starts every node with --params-file on it.
 curla_sim:
   ros__parameters:
-    track: highway          # registered layout (highway, oval, chicane)
+    # Also in curla_trainer (which needs the lap length): `curla train` copies the trainer's
+    # over this one (launch.resolve); a plain `ros2 launch` passes this file as is.
+    track: highway          # registered layout (highway, oval, chicane) or a track file
     control_period: 0.05    # s per control step (20 Hz)
     substeps: 5             # physics substeps per control step
     camera_width: 160       # the paper: 160x80 RGB
@@ -29,7 +31,7 @@ curla_agent:
 curla_trainer:
   ros__parameters:
     agent: curla            # sca | onefold | curla
-    track: highway
+    track: highway          # the one `curla train` uses for both nodes
     train_episodes: 3500    # paper protocol
     switch_episode: 1500
     eval_every: 10

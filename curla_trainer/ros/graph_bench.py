@@ -18,6 +18,7 @@ from sensor_msgs.msg import JointState
 from curla_sim.ros import topics
 from curla_sim.ros.common import lean_subscription, make_executor, spin_until
 from curla_sim.ros.procs import NodeProcess, stop_all
+from curla_sim.track import DEFAULT_TRACK
 from curla_trainer import launch
 
 
@@ -66,7 +67,7 @@ def _inprocess(steps: int, weights: str, track: str, traffic: int) -> float:
         world.close()
 
 
-def bench_graph(steps: int, track: str = 'highway', traffic: int = 0, warmup: int = 50,
+def bench_graph(steps: int, track: str = DEFAULT_TRACK, traffic: int = 0, warmup: int = 50,
                 weights: str | None = None, pin: bool = True, train: bool = False) -> dict:
     """Steps/s of the graph and of the in-process loop, measured in one run.
 
