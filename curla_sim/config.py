@@ -7,6 +7,7 @@ without importing the orchestrator that imports them.
 from dataclasses import dataclass, field
 
 from curla_sim.camera import CameraConfig
+from curla_sim.configtools import section_config
 from curla_sim.errors import ConfigError
 from curla_sim.track import DEFAULT_TRACK
 from curla_sim.traffic import TrafficConfig
@@ -49,17 +50,7 @@ class SimConfig:
     @classmethod
     def from_params(cls, p: dict) -> 'SimConfig':
         """From the sim node's start-up parameters (curla.yaml's `curla_sim` section)."""
-        defaults, camera = cls(), CameraConfig()
-        return cls(
-            track=p.get('track', defaults.track),
-            control_period=float(p.get('control_period', defaults.control_period)),
-            substeps=int(p.get('substeps', defaults.substeps)),
-            camera=CameraConfig(width=int(p.get('camera_width', camera.width)),
-                                height=int(p.get('camera_height', camera.height))),
-            segmentation=bool(p.get('segmentation', defaults.segmentation)),
-            max_traffic=int(p.get('max_traffic', defaults.max_traffic)),
-            use_brake=bool(p.get('use_brake', defaults.use_brake)),
-        )
+        return section_config(SimParams, p).sim_config()
 
     @property
     def physics_dt(self) -> float:
@@ -70,3 +61,40 @@ class SimConfig:
     def control_period_ns(self) -> int:
         """Control period in integer nanoseconds (the stamp increment)."""
         return int(round(self.control_period * 1e9))
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """The sim node's start-up parameters: a flat `SimConfig` plus the chase view's."""
+
+    track: str = SimConfig.track
+    """Registered layout name (curla_sim.track.track_names()) or path to a YAML track file."""
+    control_period: float = SimConfig.control_period
+    """Seconds of sim time per control step."""
+    substeps: int = SimConfig.substeps
+    """Physics substeps per control step."""
+    camera_width: int = CameraConfig.width
+    """Dashboard camera width, px."""
+    camera_height: int = CameraConfig.height
+    """Dashboard camera height, px."""
+    segmentation: bool = SimConfig.segmentation
+    """Also render and publish the segmentation mask every step."""
+    max_traffic: int = SimConfig.max_traffic
+    """Traffic bodies created up front; an episode may use 0..max_traffic."""
+    use_brake: bool = SimConfig.use_brake
+    """Accept a brake command (paper: brake off)."""
+    publish_chase: bool = False
+    """Also render and publish a chase-camera view every step (for videos)."""
+    chase_width: int = 640
+    """Chase view width, px."""
+    chase_height: int = 360
+    """Chase view height, px."""
+
+    def sim_config(self) -> SimConfig:
+        """The SimConfig these parameters describe (its own checks apply)."""
+        return SimConfig(
+            track=self.track, control_period=float(self.control_period),
+            substeps=int(self.substeps),
+            camera=CameraConfig(width=int(self.camera_width), height=int(self.camera_height)),
+            segmentation=bool(self.segmentation), max_traffic=int(self.max_traffic),
+            use_brake=bool(self.use_brake))

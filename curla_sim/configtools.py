@@ -11,6 +11,7 @@ errors are the ConfigError of the package that defines the class in question, so
 agent mode is a CurlaAgentError like every other agent error.
 """
 
+import array
 import ast
 import functools
 import importlib
@@ -64,7 +65,7 @@ def _is_tuple(tp) -> bool:
 
 
 def coerce_fields(config) -> None:
-    """In a frozen dataclass's `__post_init__`: enum fields from their names, lists to tuples.
+    """In a frozen dataclass's `__post_init__`: enum fields from their names, arrays to tuples.
 
     So a config built from JSON, YAML or ROS parameters equals the one built in code.
     """
@@ -73,7 +74,7 @@ def coerce_fields(config) -> None:
         enum_cls = _enum_type(f.type)
         if enum_cls is not None:
             object.__setattr__(config, f.name, parse_enum(enum_cls, value))
-        elif _is_tuple(f.type) and isinstance(value, list):
+        elif _is_tuple(f.type) and isinstance(value, list | array.array):
             object.__setattr__(config, f.name, tuple(value))
 
 

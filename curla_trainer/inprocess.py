@@ -86,7 +86,8 @@ def build_loop(params: dict, run_dir: Path | None = None, resume: bool = False,
     import torch
 
     from curla_agent.online import AgentMode, OnlineAgent, agent_configs
-    from curla_agent.vae.encoder import load_encoder
+    from curla_agent.vae.encoder import EncoderParams
+    from curla_sim.configtools import section_config
     from curla_sim.world import SimConfig
     from curla_trainer.trainer import evaluation_schedule, trainer_config
 
@@ -95,9 +96,7 @@ def build_loop(params: dict, run_dir: Path | None = None, resume: bool = False,
     sim_p, enc_p, agent_p, trainer_p = (
         params.get(n, {}).get('ros__parameters', {})
         for n in ('curla_sim', 'curla_encoder', 'curla_agent', 'curla_trainer'))
-    encoder = load_encoder(enc_p.get('target', 'segmentation'), enc_p.get('weights') or None,
-                           threads=int(enc_p.get('threads', 1)),
-                           backend=enc_p.get('backend', 'onnxruntime'))
+    encoder = section_config(EncoderParams, enc_p).load()
     if agent is None:
         ppo, online = agent_configs(agent_p)  # it reads its own keys, the node's are ignored
         agent = OnlineAgent(ppo, online, AgentMode.TRAIN)

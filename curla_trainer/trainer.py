@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
+from curla_sim.configtools import field_defaults
 from curla_sim.files import atomic_write_text
 from curla_sim.track import DEFAULT_TRACK
 from curla_trainer.curriculum import (
@@ -61,19 +62,63 @@ class TrainerConfig:
             raise ConfigError(f'checkpoint_every must be >= 1, got {self.checkpoint_every}')
 
 
-_CUR, _RULES = CurriculumConfig(), EpisodeRules()
-TRAINER_PARAMS = {
-    'agent': 'curla', 'track': DEFAULT_TRACK, 'train_episodes': _CUR.train_episodes,
-    'switch_episode': _CUR.switch_episode, 'eval_every': _CUR.eval_every,
-    'eval_episodes': _CUR.eval_episodes, 'traffic': _CUR.traffic, 'seed': _CUR.base_seed,
-    'switch_mode': _CUR.switch_mode.value, 'start_policy': _CUR.start_policy.value,
-    'gate_laps': _CUR.gate_laps, 'total_steps': _CUR.total_steps,
-    'switch_step': _CUR.switch_step, 'switch_fraction': _CUR.switch_fraction,
-    'eval_every_steps': _CUR.eval_every_steps, 'max_episode_steps': _RULES.max_steps,
-    'laps': _RULES.laps_to_finish, 'checkpoint_every': 10, 'reward_json': '',
-    'evaluate_episodes': 0, 'eval_actions': _CUR.eval_actions,
-}
-"""The trainer's run parameters (the `curla_trainer` section of curla.yaml) and defaults."""
+_CUR, _RULES = CurriculumConfig, EpisodeRules
+
+
+@dataclass(frozen=True)
+class TrainerParams:
+    """The trainer's run parameters: the `curla_trainer` section of curla.yaml.
+
+    A flat view of TrainerConfig, whose parts own the defaults and the checks
+    (`trainer_config` builds it).
+    """
+
+    agent: str = TrainerConfig.agent
+    """Curriculum agent: sca, onefold or curla (paper section 3.3)."""
+    track: str = TrainerConfig.track
+    """Track the sim drives (its lap length sets the start points)."""
+    train_episodes: int = _CUR.train_episodes
+    """Training episodes (paper: 3500)."""
+    switch_episode: int = _CUR.switch_episode
+    """Training episode where stage 2 starts (paper: 1500)."""
+    eval_every: int = _CUR.eval_every
+    """Training episodes between evaluation rounds, 0 = none (paper: 10)."""
+    eval_episodes: int = _CUR.eval_episodes
+    """Evaluation episodes per round."""
+    traffic: int = _CUR.traffic
+    """Traffic cars in a traffic stage."""
+    seed: int = _CUR.base_seed
+    """Seed of training episode 0 (CurriculumConfig.base_seed)."""
+    switch_mode: str = _CUR.switch_mode.value
+    """fixed (the paper) or gated (beyond the paper)."""
+    start_policy: str = _CUR.start_policy.value
+    """checkpoint (the reference: the last 50 m reached) or lap_start."""
+    gate_laps: float = _CUR.gate_laps
+    """Gated switch: mean evaluation laps that trigger it."""
+    total_steps: int = _CUR.total_steps
+    """> 0: a budget of environment steps instead of train_episodes."""
+    switch_step: int = _CUR.switch_step
+    """With total_steps: switch here (0 = switch_fraction of the budget)."""
+    switch_fraction: float = _CUR.switch_fraction
+    """With total_steps: the switch as a fraction of the budget (paper: 1500/3500)."""
+    eval_every_steps: int = _CUR.eval_every_steps
+    """> 0: evaluate every this many training steps, not episodes."""
+    max_episode_steps: int = _RULES.max_steps
+    """Step cap of an episode, 0 = none (EpisodeRules.max_steps)."""
+    laps: float = _RULES.laps_to_finish
+    """Laps that end an episode (paper: 3)."""
+    checkpoint_every: int = TrainerConfig.checkpoint_every
+    """Save the agent and the trainer state every this many finished episodes."""
+    reward_json: str = ''
+    """RewardConfig as JSON ('' = the defaults)."""
+    evaluate_episodes: int = 0
+    """> 0: run only this many evaluation episodes (`curla drive`)."""
+    eval_actions: tuple[str, ...] = _CUR.eval_actions
+    """Evaluation actions, one pass each per round: expected and/or mean."""
+
+
+TRAINER_PARAMS = field_defaults(TrainerParams)
+"""The trainer's run parameters and their defaults, as a mapping (launch, `trainer_config`)."""
 
 
 def trainer_config(p: dict, switches_eval_action: bool = False) -> TrainerConfig:

@@ -14,6 +14,7 @@ no other step completed meanwhile (otherwise it is not the loop's step).
 
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,11 +29,12 @@ from curla_agent.online import (
     PPO_PARAMS,
     AgentMode,
     OnlineAgent,
+    OnlineConfig,
     agent_configs,
-    agent_params_defaults,
 )
+from curla_agent.ppo.config import PPOConfig
 from curla_agent.ros.latent_msgs import ImageMessageError, agent_latent
-from curla_sim.configtools import parse_enum
+from curla_sim.configtools import coerce_fields, parse_enum
 from curla_sim.ros import topics
 from curla_sim.ros.common import (
     exit_logger,
@@ -46,6 +48,7 @@ from curla_sim.ros.common import (
 )
 from curla_sim.ros.drops import DropCounter, Rejected, reward_values, status_values, warn_drop
 from curla_sim.ros.join import StampJoin
+from curla_sim.ros.params import config_from_node, declare_config
 
 MEASUREMENTS = ('steer', 'throttle', 'speed_mps')
 CHECKPOINT_NAME = 'agent.pt'
@@ -55,39 +58,51 @@ FIXED_PARAMS = PPO_PARAMS + ('speed_scale', 'policy_file', 'load_on_start')
 """Parameters that only act when the agent is built."""
 
 
+@dataclass(frozen=True)
+class AgentNodeParams:
+    """The agent node's own parameters; the learning ones are PPOConfig's `PPO_PARAMS`."""
+
+    mode: AgentMode = AgentMode.TRAIN
+    """train (sample actions and learn) or eval (act, never learn)."""
+    eval_action: str = ''
+    """How evaluation acts: '' = the policy's eval_expected_action, else expected or mean
+    (the trainer sets it with `mode` for each evaluation pass)."""
+    checkpoint_dir: str = ''
+    """Where the save and load services write and read agent.pt; '' = nowhere."""
+    load_on_start: bool = False
+    """Load checkpoint_dir/agent.pt at start (a resumed run)."""
+    policy_file: str = ''
+    """A trained policy to act with (its own file says what networks it needs); '' = learn."""
+    tensorboard_dir: str = ''
+    """Where the update metrics go as TensorBoard scalars; '' = nowhere."""
+    reward_timeout_s: float = 2.0
+    """How long a step waits for its reward before it is acted on without it."""
+    speed_scale: float = OnlineConfig.measurement_scale[2]
+    """Multiplier of the speed measurement (m/s) in the policy input: 1 / v_max."""
+
+    def __post_init__(self):
+        coerce_fields(self)
+
+
 class AgentNode(Node):
     """Joins each step's inputs on header.stamp and answers with a control."""
 
     def __init__(self, **kwargs):
         super().__init__('curla_agent', **kwargs)
-        self.declare_parameter('mode', AgentMode.TRAIN.value)
-        # How evaluation acts: '' = the policy's eval_expected_action, else expected | mean
-        # (the trainer sets it with `mode` for each evaluation pass).
-        self.declare_parameter('eval_action', '')
-        self.declare_parameter('checkpoint_dir', '')
-        self.declare_parameter('load_on_start', False)
-        self.declare_parameter('policy_file', '')
-        self.declare_parameter('tensorboard_dir', '')
-        self.declare_parameter('reward_timeout_s', 2.0)
-        learning = agent_params_defaults()
-        for name, default in learning.items():
-            self.declare_parameter(name, default)
-
-        p = self._param
-        mode = parse_enum(AgentMode, p('mode'))
-        if p('policy_file'):
-            # A trained policy to act with: its own file says what networks it needs.
-            self.agent = OnlineAgent.from_file(p('policy_file'), mode,
+        p = config_from_node(self, AgentNodeParams)
+        learning = declare_config(self, PPOConfig, names=PPO_PARAMS)
+        if p.policy_file:
+            self.agent = OnlineAgent.from_file(p.policy_file, p.mode,
                                                warn=self.get_logger().warning)
         else:
-            ppo, online = agent_configs({n: p(n) for n in learning})
-            self.agent = OnlineAgent(ppo, online, mode, warn=self.get_logger().warning)
+            ppo, online = agent_configs({**learning, 'speed_scale': p.speed_scale})
+            self.agent = OnlineAgent(ppo, online, p.mode, warn=self.get_logger().warning)
         ppo = self.agent.ppo
-        problem = seconds_problem('reward_timeout_s', p('reward_timeout_s'))
+        problem = seconds_problem('reward_timeout_s', p.reward_timeout_s)
         if problem:
             raise CurlaAgentError(problem)
         self.join = StampJoin(('latent', 'status', 'reward'), capacity=JOIN_CAPACITY,
-                              timeout_s=p('reward_timeout_s'), partial_ok=('latent', 'status'))
+                              timeout_s=p.reward_timeout_s, partial_ok=('latent', 'status'))
         self.drops = DropCounter()
         self._expect_step: int | None = None  # the step after the last one acted on
         self._writer = None
@@ -103,7 +118,7 @@ class AgentNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         # Steady clock: with use_sim_time a stalled loop also stalls sim time.
         self.create_timer(0.1, self._on_expire_timer, clock=self._steady)
-        if p('load_on_start'):
+        if p.load_on_start:
             self.get_logger().info(self._load()[1])
         self.get_logger().info(
             f'agent ready: mode={self.agent.mode.value} obs_dim={ppo.obs_dim} '

@@ -1,8 +1,6 @@
 """Encoder node: camera image_k in, latent mean_k out with the same stamp (lockstep).
 
-Parameters: `weights` (encoder .pt; empty = the shipped file of `target`), `target`
-('segmentation' or 'rgb', which shipped weights), `threads` (1), `backend`
-('onnxruntime', default, or 'torch'; see curla_agent.vae.encoder).
+Parameters: `EncoderParams` (curla_agent.vae.encoder).
 Malformed images, and a second image with a stamp already encoded, are dropped with a
 throttled warning and counted (logged at exit); nothing is published for them. The
 parameters are fixed once the encoder is loaded: setting one is refused with the reason.
@@ -10,6 +8,7 @@ Run: `python -m curla_agent.ros.encoder_node --ros-args -p target:=rgb`.
 """
 
 import time
+from dataclasses import fields
 
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
@@ -22,7 +21,7 @@ from curla_agent.ros.latent_msgs import (
     latent_msg,
     rgb_image_msg,
 )
-from curla_agent.vae.encoder import Backend, Encoder, load_encoder
+from curla_agent.vae.encoder import Encoder, EncoderParams
 from curla_sim.ros import topics
 from curla_sim.ros.common import (
     exit_logger,
@@ -33,9 +32,10 @@ from curla_sim.ros.common import (
     stamp_from_ns,
 )
 from curla_sim.ros.drops import DropCounter, RecentStamps, warn_drop
+from curla_sim.ros.params import config_from_node
 
-DEFAULT_TARGET = 'segmentation'
-ENCODER_PARAMS = ('weights', 'target', 'threads', 'backend')
+FIXED_PARAMS = tuple(f.name for f in fields(EncoderParams))
+"""All of them: the encoder is loaded once."""
 
 
 class EncoderNode(Node):
@@ -43,11 +43,8 @@ class EncoderNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('curla_encoder', **kwargs)
-        weights = self.declare_parameter('weights', '').value
-        target = self.declare_parameter('target', DEFAULT_TARGET).value
-        threads = self.declare_parameter('threads', 1).value
-        backend = self.declare_parameter('backend', Backend.ONNXRUNTIME.value).value
-        self.encoder = load_encoder(target, weights or None, threads=threads, backend=backend)
+        self.params = config_from_node(self, EncoderParams)
+        self.encoder = self.params.load()
         self.drops = DropCounter()
         self._encoded = RecentStamps()
         self._pub = lean_publisher(self, Image, topics.LATENT)
@@ -78,7 +75,7 @@ class EncoderNode(Node):
         self._pub.publish(latent_msg(self.encoder(image), msg.header))
 
     def _on_set_parameters(self, params) -> SetParametersResult:
-        fixed = [p.name for p in params if p.name in ENCODER_PARAMS]
+        fixed = [p.name for p in params if p.name in FIXED_PARAMS]
         if fixed:
             return SetParametersResult(successful=False, reason=(
                 f'{", ".join(fixed)}: fixed once the encoder is loaded; restart the node '

@@ -10,6 +10,7 @@ Two backends run the same weights (the torch state dict of `ConvEncoder`):
 """
 
 import warnings
+from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from curla_agent.errors import CurlaAgentError
 from curla_agent.vae.config import Target, VAEConfig
 from curla_agent.vae.model import ConvEncoder
 from curla_agent.vae.weights_io import read, shipped_path
-from curla_sim.configtools import parse_enum
+from curla_sim.configtools import coerce_fields, parse_enum
 
 # Frames arrive as read-only views of message buffers (np.frombuffer); the encoder only
 # reads them, so torch's warning about non-writable arrays does not apply.
@@ -143,3 +144,26 @@ def load_encoder(target: 'Target | str' = Target.SEGMENTATION, path: Path | None
     module = ConvEncoder(cfg)
     module.load_state_dict({k: v.float() for k, v in payload['state_dict'].items()})
     return Encoder(module, cfg, threads, backend)
+
+
+@dataclass(frozen=True)
+class EncoderParams:
+    """Which encoder `load_encoder` loads: the `curla_encoder` section of curla.yaml."""
+
+    target: Target = Target.SEGMENTATION
+    """Which shipped weights: segmentation (the reference code's target) or rgb (the paper)."""
+    weights: str = ''
+    """An encoder .pt file ('' = the shipped weights of `target`; a file's own config decides
+    the target)."""
+    threads: int = 1
+    """Torch / onnxruntime threads."""
+    backend: Backend = Backend.ONNXRUNTIME
+    """What runs the network: onnxruntime (the faster, bench/README.md) or torch."""
+
+    def __post_init__(self):
+        coerce_fields(self)
+
+    def load(self) -> Encoder:
+        """The encoder these parameters name."""
+        return load_encoder(self.target, self.weights or None, threads=self.threads,
+                            backend=self.backend)

@@ -7,18 +7,19 @@ control. `python -m curla_sim.ros.sim_node --ros-args -p traffic:=20` starts it 
 """
 
 import json
-from dataclasses import fields
+from dataclasses import dataclass, fields
 from enum import Enum
 
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_srvs.srv import Trigger
 
-from curla_sim.configtools import parse_enum
+from curla_sim.config import SimParams
+from curla_sim.configtools import check, coerce_fields, field_defaults
 from curla_sim.errors import CurlaSimError
 from curla_sim.ros import convert, topics
 from curla_sim.ros.common import (
@@ -36,8 +37,9 @@ from curla_sim.ros.drops import (
     control_values,
     warn_drop,
 )
+from curla_sim.ros.params import config_from_node, declare_config
 from curla_sim.types import Control, EpisodeConfig
-from curla_sim.world import CameraConfig, SimConfig, World
+from curla_sim.world import World
 
 
 class Mode(Enum):
@@ -47,17 +49,27 @@ class Mode(Enum):
     FREE_RUN = 'free_run'
 
 
-_SIM, _CAM, _EP = SimConfig(), CameraConfig(), EpisodeConfig()
-# Fixed at start (they shape the scene); episode parameters apply at the next reset.
-STARTUP_PARAMS = {
-    'track': _SIM.track, 'control_period': _SIM.control_period, 'substeps': _SIM.substeps,
-    'camera_width': _CAM.width, 'camera_height': _CAM.height,
-    'segmentation': _SIM.segmentation, 'max_traffic': _SIM.max_traffic,
-    'use_brake': _SIM.use_brake, 'publish_chase': False, 'chase_width': 640,
-    'chase_height': 360,
-}
-EPISODE_PARAMS = {f.name: getattr(_EP, f.name) for f in fields(EpisodeConfig)}
-RUNTIME_PARAMS = {'mode': Mode.LOCKSTEP.value, 'rate_factor': 1.0}
+@dataclass(frozen=True)
+class RuntimeParams:
+    """The sim node's parameters that apply at once.
+
+    The others: start-up ones (SimParams) are fixed, episode ones (EpisodeConfig) apply at
+    the next reset.
+    """
+
+    mode: Mode = Mode.LOCKSTEP
+    """lockstep (step on each control) or free_run (step on a wall-clock timer)."""
+    rate_factor: float = 1.0
+    """Free run: sim time per wall time."""
+
+    def __post_init__(self):
+        coerce_fields(self)
+        check(RuntimeParams, [(isinstance(self.rate_factor, float)
+                               and 0.0 < self.rate_factor <= 100.0,
+                               'rate_factor must be a float in (0, 100]')])
+
+
+EPISODE_DEFAULTS = field_defaults(EpisodeConfig)
 
 
 class SimNode(Node):
@@ -65,12 +77,12 @@ class SimNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('curla_sim', **kwargs)
-        for name, default in {**STARTUP_PARAMS, **EPISODE_PARAMS, **RUNTIME_PARAMS}.items():
-            read_only = name in STARTUP_PARAMS
-            self.declare_parameter(name, default, ParameterDescriptor(read_only=read_only))
-        p = {name: self.get_parameter(name).value for name in STARTUP_PARAMS}
-        self.world = World(SimConfig.from_params(p))
-        self._chase = (p['chase_width'], p['chase_height']) if p['publish_chase'] else None
+        # Start-up parameters shape the scene, so they are fixed once it is built.
+        p = config_from_node(self, SimParams, read_only=True)
+        declare_config(self, EpisodeConfig)
+        runtime = config_from_node(self, RuntimeParams)
+        self.world = World(p.sim_config())
+        self._chase = (p.chase_width, p.chase_height) if p.publish_chase else None
         self.add_on_set_parameters_callback(self._validate_parameters)
 
         self._pub_image = lean_publisher(self, Image, topics.IMAGE)
@@ -80,7 +92,7 @@ class SimNode(Node):
         self._pub_collision = lean_publisher(self, JointState, topics.COLLISION)
         self._pub_clock = lean_publisher(self, Clock, topics.CLOCK)
         self._pub_seg = (lean_publisher(self, Image, topics.SEGMENTATION)
-                         if p['segmentation'] else None)
+                         if p.segmentation else None)
         self._pub_chase = (lean_publisher(self, Image, topics.CHASE_IMAGE)
                            if self._chase else None)
         self._camera_info = convert.camera_info_msg(self.world.config.camera)
@@ -91,19 +103,20 @@ class SimNode(Node):
         self._timer = None
         self.drops = DropCounter()
         self._answered_ns: int | None = None  # stamp of the last control stepped on
-        self._apply_mode(parse_enum(Mode, self.get_parameter('mode').value))
+        self._apply_mode(runtime)
         self.get_logger().info(
-            f'track {p["track"]} ({self.world.track.length:.0f} m), '
+            f'track {p.track} ({self.world.track.length:.0f} m), '
             f'{self.world.config.control_period * 1e3:.0f} ms steps, '
             f'mode {self.get_parameter("mode").value}; waiting for {topics.SIM_RESET}'
         )
 
     # --- parameters ------------------------------------------------------------------
     def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        episode = {f.name: self.get_parameter(f.name).value for f in fields(EpisodeConfig)}
+        episode = {name: self.get_parameter(name).value for name in EPISODE_DEFAULTS}
+        runtime = {f.name: self.get_parameter(f.name).value for f in fields(RuntimeParams)}
         for param in params:
-            if param.name in EPISODE_PARAMS:
-                expected = type(EPISODE_PARAMS[param.name])
+            if param.name in EPISODE_DEFAULTS:
+                expected = type(EPISODE_DEFAULTS[param.name])
                 value = param.value
                 if expected is float and isinstance(value, int) and not isinstance(value, bool):
                     value = float(value)
@@ -112,37 +125,28 @@ class SimNode(Node):
                     return SetParametersResult(successful=False, reason=(
                         f'{param.name} must be {expected.__name__}, got {param.value!r}'))
                 episode[param.name] = value
-            elif param.name == 'mode':
-                try:
-                    parse_enum(Mode, param.value)
-                except ValueError as exc:
-                    return SetParametersResult(successful=False, reason=str(exc))
-            elif param.name == 'rate_factor':
-                if not (isinstance(param.value, float) and 0.0 < param.value <= 100.0):
-                    return SetParametersResult(
-                        successful=False, reason='rate_factor must be a float in (0, 100]')
+            elif param.name in runtime:
+                runtime[param.name] = param.value
         try:
             self.world.validate_episode(EpisodeConfig(**episode))
+            new_runtime = RuntimeParams(**runtime)
         except CurlaSimError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
-        for param in params:
-            if param.name in ('mode', 'rate_factor'):
-                self._apply_mode(parse_enum(Mode,
-                    param.value if param.name == 'mode' else self.get_parameter('mode').value),
-                    param.value if param.name == 'rate_factor' else None)
+        if any(param.name in runtime for param in params):
+            self._apply_mode(new_runtime)
         return SetParametersResult(successful=True)
 
-    def _apply_mode(self, mode: Mode, rate_factor: float | None = None) -> None:
+    def _apply_mode(self, runtime: RuntimeParams) -> None:
         if self._timer is not None:
             self.destroy_timer(self._timer)
             self._timer = None
-        if mode is Mode.FREE_RUN:
-            rate = rate_factor or self.get_parameter('rate_factor').value
-            self._timer = self.create_timer(self.world.config.control_period / rate, self._tick)
+        if runtime.mode is Mode.FREE_RUN:
+            self._timer = self.create_timer(
+                self.world.config.control_period / runtime.rate_factor, self._tick)
 
     def _episode_config(self) -> EpisodeConfig:
-        return EpisodeConfig(**{f.name: self.get_parameter(f.name).value
-                                for f in fields(EpisodeConfig)})
+        return EpisodeConfig(**{name: self.get_parameter(name).value
+                                for name in EPISODE_DEFAULTS})
 
     # --- callbacks -------------------------------------------------------------------
     def _on_reset(self, request, response):

@@ -17,6 +17,7 @@ refused with the reason), except `stall_timeout_s`.
 
 import json
 import time
+from dataclasses import dataclass
 from enum import Enum
 
 from rcl_interfaces.msg import SetParametersResult
@@ -42,25 +43,49 @@ from curla_sim.ros.common import (
     seconds_problem,
 )
 from curla_sim.ros.drops import DropCounter, Rejected, StatusSequence, status_values, warn_drop
+from curla_sim.ros.params import declare_config
 from curla_sim.track import get_track
+from curla_trainer.bag.policy import RecordingConfig
 from curla_trainer.episode import Termination
 from curla_trainer.errors import ConfigError
 from curla_trainer.trainer import (
-    TRAINER_PARAMS,
     SettleGate,
     TrainerCore,
+    TrainerParams,
     evaluation_schedule,
     progress_line,
     trainer_config,
 )
 
-# The run's parameters (TRAINER_PARAMS) plus the node's own.
-PARAMS = {
-    **TRAINER_PARAMS, 'run_dir': '', 'bag_dir': '', 'resume': False,
-    'camera_every_train': 10, 'camera_every_eval': 1, 'stall_timeout_s': 10.0,
-    'sim_node': 'curla_sim', 'agent_node': 'curla_agent', 'settle_s': 1.0,
-    'record_chase': False, 'bag_continue': False,
-}
+
+@dataclass(frozen=True)
+class TrainerNodeParams:
+    """The trainer node's own parameters; the run's are TrainerParams."""
+
+    run_dir: str = ''
+    """The run's directory (metrics, checkpoints, state); filled in by `curla train`."""
+    bag_dir: str = ''
+    """Where the run's bag is recorded; '' = no bag."""
+    resume: bool = False
+    """Continue the run in run_dir with its counters and stage."""
+    camera_every_train: int = RecordingConfig.camera_every_train
+    """The bag keeps every Nth camera frame in training (0 = none)."""
+    camera_every_eval: int = RecordingConfig.camera_every_eval
+    """The bag keeps every Nth camera frame in evaluation (0 = none)."""
+    stall_timeout_s: float = 10.0
+    """A running episode whose lockstep loop is silent this long is aborted."""
+    sim_node: str = 'curla_sim'
+    """Name of the sim node (its episode parameters are set before each reset)."""
+    agent_node: str = 'curla_agent'
+    """Name of the agent node (its mode is set before each episode)."""
+    settle_s: float = 1.0
+    """Wait this long for the graph to settle before the first episode."""
+    record_chase: bool = False
+    """Also record the sim's chase-camera view."""
+    bag_continue: bool = False
+    """Append to the bag in bag_dir instead of starting a new one."""
+
+
 RUNTIME_PARAMS = ('stall_timeout_s',)
 """Trainer parameters a set-parameters request may change; the others shape the run."""
 
@@ -81,9 +106,7 @@ class TrainerNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('curla_trainer', **kwargs)
-        for name, default in PARAMS.items():
-            self.declare_parameter(name, default)
-        p = {name: self.get_parameter(name).value for name in PARAMS}
+        p = {**declare_config(self, TrainerParams), **declare_config(self, TrainerNodeParams)}
         self.p = p
         problem = seconds_problem('stall_timeout_s', p['stall_timeout_s'])
         if problem:
@@ -128,7 +151,7 @@ class TrainerNode(Node):
                 problem = seconds_problem(param.name, param.value)
                 if problem:
                     return SetParametersResult(successful=False, reason=problem)
-            elif param.name in PARAMS:
+            elif param.name in self.p:
                 return SetParametersResult(successful=False, reason=(
                     f'{param.name} is fixed once the run has started (the trainer read it at '
                     f'start); only {", ".join(RUNTIME_PARAMS)} can change at runtime'))
