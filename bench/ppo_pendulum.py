@@ -70,7 +70,7 @@ def train(seed: int, steps: int, eval_every: int, eval_episodes: int, reward_sca
             if env_steps >= steps:
                 break
         action = agent.on_step(obs, np.zeros(0, np.float32), reward, done, k,
-                               truncated=truncated)
+                               truncated=truncated).action
         if action is None:
             obs, _ = env.reset()
             k, reward, done, truncated = 0, 0.0, False, False

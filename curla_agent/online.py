@@ -96,11 +96,14 @@ def agent_configs(p: dict) -> tuple[PPOConfig, OnlineConfig]:
 
 
 class StepOutcome(NamedTuple):
-    """What one step did, beside the returned action (for logs and metrics)."""
+    """What one `OnlineAgent.on_step` did."""
 
     action: np.ndarray | None
+    """The step's action; None on a done step."""
     metrics: dict[str, float] | None
+    """The update's metrics when this step completed a horizon, else None."""
     warning: str | None
+    """Why input was rejected or a transition dropped (also logged), else None."""
 
 
 class _Pending(NamedTuple):
@@ -136,24 +139,22 @@ class OnlineAgent:
         self._pending: _Pending | None = None
         self._last_step: int | None = None
         self._last_action: np.ndarray | None = None
-        self.last = StepOutcome(None, None, None)
         self.policy_info: dict = {}
         """Where a loaded policy came from (a policy file's `info`)."""
 
     # -- the step -------------------------------------------------------------------------
 
     def on_step(self, latent, measurements, reward: float | None, done: bool, step: int,
-                truncated: bool = False) -> np.ndarray | None:
-        """Consume step `step`; return its action, or None on a done step.
+                truncated: bool = False) -> StepOutcome:
+        """Consume step `step`: its action (None on a done step), metrics, warning.
 
-        `self.last` holds this call's StepOutcome (metrics when an update ran, a warning
-        when input was rejected); warnings are also logged.
+        Warnings are also logged.
         """
-        self.last = self._step(latent, measurements, reward, bool(done), int(step),
-                               bool(truncated))
-        if self.last.warning:
-            self._warn(self.last.warning)
-        return self.last.action
+        outcome = self._step(latent, measurements, reward, bool(done), int(step),
+                             bool(truncated))
+        if outcome.warning:
+            self._warn(outcome.warning)
+        return outcome
 
     def _step(self, latent, measurements, reward, done, step, truncated) -> StepOutcome:
         obs, obs_problem = self._observation(latent, measurements)

@@ -40,7 +40,7 @@ def run_episode(world: World, encoder, agent, core: TrainerCore,
         status = res.status_values(world.episode, plan.eval)
         decision = core.on_step(status, res.sim_time_ns)
         action = agent.on_step(latent, res.status.measurements(), decision.reward,
-                               decision.done, res.step, truncated=decision.truncated)
+                               decision.done, res.step, truncated=decision.truncated).action
         states += 1
         if decision.done:
             return decision.record, states

@@ -118,7 +118,8 @@ def test_bad_input_is_dropped_and_the_real_parts_complete_the_step(graph):
     send(pubs, 30, 2, reward=1.0, reward_step=5)
     assert ros.spin_until(lambda: len(got['control']) == 3)
     assert agent.drops.counts['reward mismatch'] == 1
-    assert len(agent.agent.learner.buffer) == 1 and 'reward missing' in agent.agent.last.warning
+    # The agent dropped the transition (its warning says 'reward missing').
+    assert len(agent.agent.learner.buffer) == 1 and agent.agent.n_dropped == 1
 
 
 @pytest.mark.node
@@ -162,5 +163,5 @@ def test_missing_reward_times_out_and_acts(graph):
     pubs['latent'].publish(img)
     assert ros.spin_until(lambda: len(got['control']) == 2, timeout=3.0)
     assert ns_from_stamp(got['control'][-1].header.stamp) == 20
-    assert 'reward missing' in agent.agent.last.warning
+    assert agent.agent.n_dropped == 1  # the transition into step 1: 'reward missing'
     assert len(agent.agent.learner.buffer) == 0

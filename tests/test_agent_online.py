@@ -25,7 +25,7 @@ def agent(**kw):
 @pytest.mark.unit
 def test_step0_reward_ignored_and_reward_k_closes_transition_k_minus_1():
     a = agent()
-    assert a.on_step(LAT, MEAS, 123.0, False, 0) is not None
+    assert a.on_step(LAT, MEAS, 123.0, False, 0).action is not None
     assert len(a.learner.buffer) == 0  # step-0 reward belongs to nothing
     a.on_step(LAT, MEAS, 2.5, False, 1)
     buf = a.learner.buffer
@@ -38,11 +38,12 @@ def test_step0_reward_ignored_and_reward_k_closes_transition_k_minus_1():
 def test_done_produces_no_action_and_marks_terminal():
     a = agent()
     a.on_step(LAT, MEAS, 0.0, False, 0)
-    assert a.on_step(LAT, MEAS, -10.0, True, 1) is None
+    assert a.on_step(LAT, MEAS, -10.0, True, 1) == (None, None, None)
     buf = a.learner.buffer
     assert len(buf) == 1 and buf.rewards[0] == -10.0 and buf.dones[0] == 1
     # next episode: a clean start, no warning
-    assert a.on_step(LAT, MEAS, 0.0, False, 0) is not None and a.last.warning is None
+    outcome = a.on_step(LAT, MEAS, 0.0, False, 0)
+    assert outcome.action is not None and outcome.warning is None
 
 
 @pytest.mark.unit
@@ -60,10 +61,9 @@ def test_horizon_triggers_update_before_acting():
     a = agent()
     a.on_step(LAT, MEAS, 0.0, False, 0)
     for k in range(1, 5):
-        a.on_step(LAT, MEAS, 1.0, False, k)
-        assert a.last.metrics is None
-    a.on_step(LAT, MEAS, 1.0, False, 5)  # 5th transition completes the horizon
-    assert a.last.metrics is not None and a.learner.n_updates == 1
+        assert a.on_step(LAT, MEAS, 1.0, False, k).metrics is None
+    outcome = a.on_step(LAT, MEAS, 1.0, False, 5)  # 5th transition completes the horizon
+    assert outcome.metrics is not None and a.learner.n_updates == 1
     assert len(a.learner.buffer) == 0 and a._pending is not None
 
 
@@ -75,25 +75,26 @@ def test_nan_latent_warns_sends_neutral_and_records_nothing(caplog):
     bad = LAT.copy()
     bad[2] = np.nan
     with caplog.at_level(logging.WARNING, logger='curla_agent.online'):
-        action = a.on_step(bad, MEAS, 1.0, False, 2)
-    np.testing.assert_array_equal(action, [0.0, 0.0])
-    assert 'NaN' in a.last.warning and 'NaN' in caplog.text
+        outcome = a.on_step(bad, MEAS, 1.0, False, 2)
+    np.testing.assert_array_equal(outcome.action, [0.0, 0.0])
+    assert 'NaN' in outcome.warning and 'NaN' in caplog.text
     buf = a.learner.buffer
     # the transition into the NaN step was dropped; the one before is cut with a bootstrap
     assert len(buf) == 1 and buf.dones[0] == 1 and a._pending is None
     # the next good step starts fresh: no transition yet, one pending
-    a.on_step(LAT, MEAS, 1.0, False, 3)
-    assert len(buf) == 1 and a._pending is not None and a.last.warning is None
+    outcome = a.on_step(LAT, MEAS, 1.0, False, 3)
+    assert len(buf) == 1 and a._pending is not None and outcome.warning is None
 
 
 @pytest.mark.unit
 def test_missing_reward_drops_transition_but_acts():
     a = agent()
     a.on_step(LAT, MEAS, 0.0, False, 0)
-    assert a.on_step(LAT, MEAS, None, False, 1) is not None
-    assert 'reward missing' in a.last.warning and len(a.learner.buffer) == 0
-    a.on_step(LAT, MEAS, float('nan'), False, 2)
-    assert 'reward missing' in a.last.warning and len(a.learner.buffer) == 0
+    outcome = a.on_step(LAT, MEAS, None, False, 1)
+    assert outcome.action is not None and 'reward missing' in outcome.warning
+    assert len(a.learner.buffer) == 0
+    outcome = a.on_step(LAT, MEAS, float('nan'), False, 2)
+    assert 'reward missing' in outcome.warning and len(a.learner.buffer) == 0
     a.on_step(LAT, MEAS, 3.0, False, 3)
     assert len(a.learner.buffer) == 1 and a.learner.buffer.rewards[0] == 3.0
 
@@ -104,24 +105,23 @@ def test_skipped_step_warns_and_repeated_step_resends():
     a.on_step(LAT, MEAS, 0.0, False, 0)
     first = a.on_step(LAT, MEAS, 1.0, False, 1)
     again = a.on_step(LAT, MEAS, 1.0, False, 1)
-    np.testing.assert_array_equal(first, again)
-    assert 'repeated' in a.last.warning and len(a.learner.buffer) == 1
-    a.on_step(LAT, MEAS, 1.0, False, 4)
-    assert 'expected 2' in a.last.warning
+    np.testing.assert_array_equal(first.action, again.action)
+    assert 'repeated' in again.warning and len(a.learner.buffer) == 1
+    assert 'expected 2' in a.on_step(LAT, MEAS, 1.0, False, 4).warning
     assert len(a.learner.buffer) == 1 and a.learner.buffer.dones[0] == 1
 
 
 @pytest.mark.unit
 def test_wrong_shape_warns_without_crash():
     a = agent()
-    assert a.on_step(np.zeros(3), MEAS, 0.0, False, 0) is not None
-    assert 'expected 4 and 3' in a.last.warning
+    outcome = a.on_step(np.zeros(3), MEAS, 0.0, False, 0)
+    assert outcome.action is not None and 'expected 4 and 3' in outcome.warning
 
 
 @pytest.mark.unit
 def test_eval_acts_with_mean_and_never_learns():
     a = OnlineAgent(TINY, mode=AgentMode.EVAL)
-    actions = [a.on_step(LAT, MEAS, 1.0, False, k) for k in range(12)]
+    actions = [a.on_step(LAT, MEAS, 1.0, False, k).action for k in range(12)]
     for act in actions[1:]:
         np.testing.assert_array_equal(act, actions[0])
     assert len(a.learner.buffer) == 0 and a.learner.n_updates == 0
@@ -149,8 +149,8 @@ def test_save_load_keeps_counters(tmp_path):
     b = agent(seed=5)
     b.load(tmp_path / 'a.pt')
     assert (b.n_episodes, b.learner.n_updates, b.learner.n_transitions) == (1, 1, 6)
-    np.testing.assert_array_equal(b.on_step(LAT, MEAS, 0, False, 0),
-                                  a.on_step(LAT, MEAS, 0, False, 0))
+    np.testing.assert_array_equal(b.on_step(LAT, MEAS, 0, False, 0).action,
+                                  a.on_step(LAT, MEAS, 0, False, 0).action)
 
 
 @pytest.mark.unit

@@ -145,12 +145,12 @@ def test_the_agent_switches_its_evaluation_action_at_run_time():
     assert not np.allclose(greedy, expected)
     agent.set_mode(AgentMode.EVAL, eval_action='mean')
     assert agent.eval_action == 'mean'
-    np.testing.assert_allclose(agent.on_step(latent, meas, 0.0, False, 0), greedy)
+    np.testing.assert_allclose(agent.on_step(latent, meas, 0.0, False, 0).action, greedy)
     agent.set_mode(AgentMode.EVAL, eval_action='expected')
-    np.testing.assert_allclose(agent.on_step(latent, meas, 0.0, False, 1), expected)
+    np.testing.assert_allclose(agent.on_step(latent, meas, 0.0, False, 1).action, expected)
     agent.set_mode(AgentMode.EVAL)  # the policy's own: eval_expected_action (True)
     assert agent.eval_action == 'expected'
-    np.testing.assert_allclose(agent.on_step(latent, meas, 0.0, False, 2), expected)
+    np.testing.assert_allclose(agent.on_step(latent, meas, 0.0, False, 2).action, expected)
     assert agent.ppo.eval_expected_action is True  # what a checkpoint holds is untouched
     with pytest.raises(AgentConfigError, match='unknown evaluation action'):
         agent.set_mode(AgentMode.EVAL, eval_action='greedy')

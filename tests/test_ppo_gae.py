@@ -190,8 +190,9 @@ def _second_episode(agent, step, rollouts):
     step(2.0, 0.0, False, 0)
     step(0.0, 3.0, False, 1)
     assert rollouts == []
-    assert step(6.0, 1.0, False, 2) is not None
-    assert agent.last.metrics is not None and agent.learner.n_updates == 1
+    outcome = step(6.0, 1.0, False, 2)
+    assert outcome.action is not None and outcome.metrics is not None
+    assert agent.learner.n_updates == 1
     [rollout] = rollouts
     np.testing.assert_allclose(rollout.obs[:, 4:].numpy(), [[0.1, 0.5, 0.3]] * 4, rtol=1e-6)
     return rollout
@@ -207,7 +208,7 @@ def test_online_agent_episode_end_and_horizon_reach_the_update(rollouts, truncat
     # episode 1: states of value 2, 4 and (the step that ends it) 8
     step(2.0, 0.0, False, 0)
     step(4.0, 1.0, False, 1)
-    assert step(8.0, 2.0, True, 2, truncated=truncated) is None
+    assert step(8.0, 2.0, True, 2, truncated=truncated).action is None
     _check(_second_episode(agent, step, rollouts), advantages, returns)
 
 
@@ -221,8 +222,7 @@ def test_online_agent_dropped_step_cuts_the_chain_with_the_pending_value(rollout
     step(2.0, 0.0, False, 0)
     step(4.0, 1.0, False, 1)
     step(8.0, 2.0, False, 2)
-    step(1.0, float('nan'), False, 3)
-    assert 'reward missing' in agent.last.warning
+    assert 'reward missing' in step(1.0, float('nan'), False, 3).warning
     assert list(agent.learner.buffer.rewards[:2]) == [1.0, 6.0]
     assert list(agent.learner.buffer.dones[:2]) == [0.0, 1.0]
     rollout = _second_episode(agent, step, rollouts)

@@ -195,13 +195,13 @@ class AgentNode(Node):
                 reward, done, truncated = None, 0.0, 0.0
         done = float(done) >= 0.5
         self._expect_step = None if done else int(step) + 1
-        action = self.agent.on_step(parts['latent'], meas, reward, done,
-                                    int(step), truncated=float(truncated) >= 0.5)
-        if action is not None:
+        outcome = self.agent.on_step(parts['latent'], meas, reward, done,
+                                     int(step), truncated=float(truncated) >= 0.5)
+        if outcome.action is not None:
             self.control_pub.publish(named_values(
-                stamp, dict(zip(topics.CONTROL_FIELDS, action.tolist(), strict=True))))
-        if self.agent.last.metrics is not None:
-            self._report(stamp, self.agent.last.metrics)
+                stamp, dict(zip(topics.CONTROL_FIELDS, outcome.action.tolist(), strict=True))))
+        if outcome.metrics is not None:
+            self._report(stamp, outcome.metrics)
 
     def _report(self, stamp, metrics: dict[str, float]) -> None:
         record = {k: float(metrics.get(k, math.nan)) for k in topics.AGENT_METRICS_FIELDS}
