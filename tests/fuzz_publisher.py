@@ -33,7 +33,13 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Image, JointState
 
 from curla_sim.ros import topics
-from curla_sim.ros.common import LOCKSTEP_QOS, named_values, ns_from_stamp, stamp_from_ns
+from curla_sim.ros.common import (
+    LOCKSTEP_QOS,
+    named_values,
+    ns_from_stamp,
+    stamp_from_ns,
+    values_of,
+)
 
 TAG = 'fuzz'
 """frame_id of the fuzzer's own messages, so it does not take them for the graph's."""
@@ -118,7 +124,7 @@ class Fuzzer(Node):
         status = self.last.get('status')
         if status is None:
             return PERIOD_NS, 0, 0
-        values = dict(zip(status.name, status.position, strict=False))
+        values = values_of(status)
         return (ns_from_stamp(status.header.stamp), int(values.get('episode', 0)),
                 int(values.get('step', 0)))
 

@@ -7,7 +7,13 @@ from std_srvs.srv import Trigger
 
 from curla_agent.ros.agent_node import AgentNode
 from curla_sim.ros import topics
-from curla_sim.ros.common import LOCKSTEP_QOS, named_values, ns_from_stamp, stamp_from_ns
+from curla_sim.ros.common import (
+    LOCKSTEP_QOS,
+    named_values,
+    ns_from_stamp,
+    stamp_from_ns,
+    values_of,
+)
 
 torch.set_num_threads(1)
 Z = 64
@@ -66,7 +72,7 @@ def test_control_same_stamp_and_horizon_update(graph, tmp_path):
         assert -1.0 <= steer <= 1.0 and 0.0 <= throttle <= 1.0
     # steps 1..4 completed 4 transitions = one horizon -> one update, published
     assert ros.spin_until(lambda: len(got['metrics']) == 1)
-    metrics = dict(zip(got['metrics'][0].name, got['metrics'][0].position, strict=True))
+    metrics = values_of(got['metrics'][0])
     assert metrics['n_updates'] == 1.0 and metrics['rollout_len'] == 4.0
     assert set(metrics) == set(topics.AGENT_METRICS_FIELDS)
     assert any((tmp_path / 'tb').iterdir())

@@ -303,6 +303,7 @@ def test_fast_joint_state_reader_matches_schema_decoder(frame_id):
     from mcap.records import Schema
     from mcap_ros2.decoder import DecoderFactory
 
+    from curla_sim.ros.common import values_of
     from curla_trainer.bag.cdr import joint_state_values
     from curla_trainer.bag.msgdef import message_definition
     from curla_trainer.bag.synthetic import encode
@@ -318,5 +319,5 @@ def test_fast_joint_state_reader_matches_schema_decoder(frame_id):
     ref = DecoderFactory().decoder_for('cdr', schema)(data)
     stamp, values = joint_state_values(data)
     assert stamp == 12_000_000_345
-    assert values == dict(zip(ref.name, ref.position, strict=True))
+    assert values == values_of(ref)
     assert list(values) == names

@@ -253,7 +253,9 @@ def test_agent_latent_checks_layout_size_and_values():
 
 
 def test_image_to_array_names_the_problem():
-    from curla_agent.ros.latent_msgs import ImageMessageError, image_to_array, rgb_image_msg
+    from curla_agent.ros.latent_msgs import ImageMessageError, image_to_array
+    from curla_sim.ros.common import stamp_from_ns
+    from curla_sim.ros.convert import image_msg
 
     frame = np.zeros((80, 160, 3), np.uint8)
 
@@ -262,11 +264,11 @@ def test_image_to_array_names_the_problem():
             image_to_array(msg, (80, 160, 3))
         return info.value.reason
 
-    bgr = rgb_image_msg(frame)
+    bgr = image_msg(stamp_from_ns(0), frame)
     bgr.encoding = 'bgr8'
-    short = rgb_image_msg(frame)
+    short = image_msg(stamp_from_ns(0), frame)
     short.data = bytes(short.data)[:-3]
-    padded = rgb_image_msg(frame)
+    padded = image_msg(stamp_from_ns(0), frame)
     padded.step = 160 * 3 + 4
-    assert [why(m) for m in (bgr, rgb_image_msg(frame[:40]), short, padded)] == [
+    assert [why(m) for m in (bgr, image_msg(stamp_from_ns(0), frame[:40]), short, padded)] == [
         'wrong encoding', 'wrong size', 'truncated', 'malformed']

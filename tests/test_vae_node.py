@@ -5,13 +5,14 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
 
 from curla_agent.ros.encoder_node import EncoderNode, bench_encode
-from curla_agent.ros.latent_msgs import latent_from_msg, rgb_image_msg
+from curla_agent.ros.latent_msgs import latent_from_msg
 from curla_agent.vae import weights_io
 from curla_agent.vae.config import VAEConfig
 from curla_agent.vae.encoder import load_encoder
 from curla_agent.vae.model import VAE
 from curla_sim.ros import topics
 from curla_sim.ros.common import LOCKSTEP_QOS, ns_from_stamp, stamp_from_ns
+from curla_sim.ros.convert import image_msg
 
 torch.set_num_threads(1)
 Z = 8
@@ -45,7 +46,7 @@ def _frame(seed):
 def test_image_in_latent_out_same_stamp(graph, weights):
     _, pub, received, spin_until = graph
     frame = _frame(1)
-    msg = rgb_image_msg(frame)
+    msg = image_msg(stamp_from_ns(0), frame)
     msg.header.stamp = stamp_from_ns(5_123_456_789)
     msg.header.frame_id = 'camera'
     pub.publish(msg)
@@ -60,13 +61,13 @@ def test_image_in_latent_out_same_stamp(graph, weights):
 @pytest.mark.node
 def test_bad_images_are_dropped_and_the_node_keeps_answering(graph):
     encoder, pub, received, spin_until = graph
-    good = rgb_image_msg(_frame(2))
-    bgr = rgb_image_msg(_frame(2))
+    good = image_msg(stamp_from_ns(0), _frame(2))
+    bgr = image_msg(stamp_from_ns(0), _frame(2))
     bgr.encoding = 'bgr8'
-    small = rgb_image_msg(_frame(2)[:40])
-    short = rgb_image_msg(_frame(2))
+    small = image_msg(stamp_from_ns(0), _frame(2)[:40])
+    short = image_msg(stamp_from_ns(0), _frame(2))
     short.data = bytes(short.data)[:-3]
-    padded = rgb_image_msg(_frame(2))
+    padded = image_msg(stamp_from_ns(0), _frame(2))
     padded.step = 160 * 3 + 4
     for i, bad in enumerate((bgr, small, short, padded)):
         bad.header.stamp = stamp_from_ns(i)
@@ -110,7 +111,7 @@ def test_parameters_are_fixed_once_loaded_and_duplicates_are_dropped(graph):
     encoder, pub, received, spin_until = graph
     result = encoder.set_parameters([Parameter('target', value='rgb')])[0]
     assert not result.successful and 'fixed once the encoder is loaded' in result.reason
-    frame = rgb_image_msg(_frame(3))
+    frame = image_msg(stamp_from_ns(0), _frame(3))
     frame.header.stamp = stamp_from_ns(7)
     pub.publish(frame)
     pub.publish(frame)  # the same stamp again: encoded once

@@ -46,6 +46,7 @@ from curla_sim.ros.common import (
     seconds_problem,
     stamp_from_ns,
 )
+from curla_sim.ros.convert import control_msg
 from curla_sim.ros.drops import DropCounter, Rejected, reward_values, status_values, warn_drop
 from curla_sim.ros.join import StampJoin
 from curla_sim.ros.params import config_from_node, declare_config
@@ -198,8 +199,7 @@ class AgentNode(Node):
         outcome = self.agent.on_step(parts['latent'], meas, reward, done,
                                      int(step), truncated=float(truncated) >= 0.5)
         if outcome.action is not None:
-            self.control_pub.publish(named_values(
-                stamp, dict(zip(topics.CONTROL_FIELDS, outcome.action.tolist(), strict=True))))
+            self.control_pub.publish(control_msg(stamp, outcome.action))
         if outcome.metrics is not None:
             self._report(stamp, outcome.metrics)
 

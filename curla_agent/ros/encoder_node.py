@@ -19,7 +19,6 @@ from curla_agent.ros.latent_msgs import (
     ImageMessageError,
     image_to_array,
     latent_msg,
-    rgb_image_msg,
 )
 from curla_agent.vae.encoder import Encoder, EncoderParams
 from curla_sim.ros import topics
@@ -31,6 +30,7 @@ from curla_sim.ros.common import (
     run_node,
     stamp_from_ns,
 )
+from curla_sim.ros.convert import image_msg
 from curla_sim.ros.drops import DropCounter, RecentStamps, warn_drop
 from curla_sim.ros.params import config_from_node
 
@@ -96,8 +96,7 @@ def bench_encode(encoder: Encoder, iterations: int = 1000, warmup: int = 50) -> 
     for i in range(warmup + iterations):
         frame = frames[i % len(frames)]
         t0 = time.perf_counter()
-        msg = rgb_image_msg(frame)
-        msg.header.stamp = stamp_from_ns(i)
+        msg = image_msg(stamp_from_ns(i), frame)
         image = image_to_array(msg, encoder.shape)
         t1 = time.perf_counter()
         latent = encoder(image)

@@ -1,5 +1,7 @@
 """Message mapping of the encoder: camera Image (rgb8) in, latent Image (32FC1) out.
 
+The camera image is built by curla_sim.ros.convert.image_msg (the sim's).
+
 Latent message (topics.LATENT): `sensor_msgs/Image` with encoding '32FC1', height 1,
 width z_dim, step 4 * z_dim, is_bigendian 0, data = the latent mean as little-endian
 float32 bytes, header copied from the camera image (same stamp, same frame_id).
@@ -24,19 +26,6 @@ class ImageMessageError(CurlaAgentError, ValueError):
     def __init__(self, detail: str, reason: str = 'malformed'):
         super().__init__(detail)
         self.reason = reason
-
-
-def rgb_image_msg(image: np.ndarray, header=None) -> Image:
-    """uint8 (H, W, 3) -> rgb8 Image (what the sim publishes)."""
-    msg = Image()
-    if header is not None:
-        msg.header = header
-    msg.height, msg.width = int(image.shape[0]), int(image.shape[1])
-    msg.encoding = CAMERA_ENCODING
-    msg.is_bigendian = 0
-    msg.step = msg.width * 3
-    msg.data = np.ascontiguousarray(image, np.uint8).tobytes()
-    return msg
 
 
 def image_to_array(msg: Image, shape: tuple[int, int, int]) -> np.ndarray:

@@ -14,12 +14,13 @@ from curla_sim.ros.common import (
     lean_publisher,
     lean_subscription,
     make_executor,
-    named_values,
     ns_from_stamp,
     python_module_command,
     reset_until_observed,
     spin_until,
+    values_of,
 )
+from curla_sim.ros.convert import control_msg
 from curla_sim.ros.join import StampJoin
 from curla_sim.ros.procs import NodeProcess
 from curla_sim.track import DEFAULT_TRACK, get_track
@@ -50,12 +51,11 @@ class Controller(Node):
         if parts is None:
             return
         status_msg = parts['status']
-        values = dict(zip(status_msg.name, status_msg.position, strict=True))
+        values = values_of(status_msg)
         status = VehicleStatus(**{k: values[k] for k in VehicleStatus.__dataclass_fields__})
         control = self.driver.act(status)
         self.steps += 1
-        self._pub.publish(named_values(status_msg.header.stamp,
-                                       {'steer': control.steer, 'throttle': control.throttle}))
+        self._pub.publish(control_msg(status_msg.header.stamp, (control.steer, control.throttle)))
 
 
 def bench_ros(steps: int, traffic: int, track: str = DEFAULT_TRACK, warmup: int = 20) -> dict:

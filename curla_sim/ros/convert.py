@@ -1,4 +1,9 @@
-"""Message <-> core value conversions of the sim node (no logic beyond packing)."""
+"""Core values -> messages: the one builder of each record the graph publishes.
+
+Status, collision, control, reward and camera images are built here (latents by
+curla_agent.ros.latent_msgs); the nodes read them back through the checks of
+curla_sim.ros.drops. No logic beyond packing.
+"""
 
 import math
 
@@ -28,18 +33,6 @@ def image_msg(stamp, array: np.ndarray, frame_id: str = FRAME_CAMERA) -> Image:
     msg.step = msg.width * channels
     msg.data = np.ascontiguousarray(array, dtype=np.uint8).tobytes()
     return msg
-
-
-def image_array(msg: Image) -> np.ndarray:
-    """sensor_msgs/Image rgb8 -> (H, W, 3) uint8 view; raises ValueError when malformed."""
-    if msg.encoding != 'rgb8':
-        raise ValueError(f'encoding {msg.encoding!r}; expected rgb8')
-    if msg.step != msg.width * 3 or len(msg.data) != msg.height * msg.step:
-        raise ValueError(
-            f'{len(msg.data)} bytes for {msg.width}x{msg.height} rgb8 (step {msg.step}); '
-            f'expected {msg.width * msg.height * 3}'
-        )
-    return np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.width, 3)
 
 
 def camera_info_msg(cam: CameraConfig) -> CameraInfo:
@@ -83,6 +76,20 @@ def collision_msg(stamp, res: StepResult) -> JointState:
     ix, iy, iz = (float(v) for v in res.collision_impulse)
     values = (ix, iy, iz, res.status.collision_intensity, res.status.collision_other)
     return named_values(stamp, dict(zip(topics.COLLISION_FIELDS, values, strict=True)), FRAME_MAP)
+
+
+def control_msg(stamp, action) -> JointState:
+    """The control record (topics.CONTROL_FIELDS) of an action (steer, throttle)."""
+    values = (float(v) for v in action)
+    return named_values(stamp, dict(zip(topics.CONTROL_FIELDS, values, strict=True)))
+
+
+def reward_msg(stamp, reward: float, done: bool, truncated: bool, episode: int,
+               step: int) -> JointState:
+    """The reward record (topics.REWARD_FIELDS) of one step; flags as 0.0 / 1.0."""
+    return named_values(stamp, {'reward': reward, 'done': float(done),
+                                'truncated': float(truncated), 'episode': float(episode),
+                                'step': float(step)})
 
 
 def clock_msg(stamp) -> Clock:

@@ -29,7 +29,12 @@ class ExportResult:
 
 
 def image_array(msg) -> np.ndarray:
-    """A decoded sensor_msgs/Image as an (h, w, 3) uint8 RGB array."""
+    """A decoded sensor_msgs/Image as an (h, w, 3) uint8 RGB array, for showing it.
+
+    The bag tools' one image reader. It takes any common encoding and padded rows, as a
+    foreign bag may have them; the encoder's input check (latent_msgs.image_to_array)
+    refuses both, because the lockstep graph only ever carries packed rgb8 of one size.
+    """
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     data = np.frombuffer(bytes(msg.data), np.uint8)
     encoding = msg.encoding.lower()

@@ -37,11 +37,11 @@ from curla_sim.ros.common import (
     exit_logger,
     lean_publisher,
     lean_subscription,
-    named_values,
     ns_from_stamp,
     run_node,
     seconds_problem,
 )
+from curla_sim.ros.convert import reward_msg
 from curla_sim.ros.drops import DropCounter, Rejected, StatusSequence, status_values, warn_drop
 from curla_sim.ros.params import declare_config
 from curla_sim.track import get_track
@@ -278,11 +278,8 @@ class TrainerNode(Node):
         decision = self.core.on_step(values, ns_from_stamp(msg.header.stamp))
         self._steps += 1
         self._rewards_sent += 1
-        self._pub_reward.publish(named_values(msg.header.stamp, {
-            'reward': decision.reward, 'done': float(decision.done),
-            'truncated': float(decision.truncated), 'episode': float(episode),
-            'step': float(step),
-        }))
+        self._pub_reward.publish(reward_msg(msg.header.stamp, decision.reward, decision.done,
+                                            decision.truncated, episode, step))
         if decision.done:
             self._end_episode(decision.record)
 
