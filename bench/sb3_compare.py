@@ -161,7 +161,7 @@ class CoreDrivingEnv(gym.Env):
         from curla_trainer.trainer import StepDecision
 
         latent = self.encoder(res.image)
-        status = res.status_values(self.world.episode, self._plan.eval)
+        status = res.status_values(self.world.episode, self._plan.evaluation)
         decision: StepDecision = self.core.on_step(status, res.sim_time_ns)
         return observation(latent, res.status.measurements(), self.scale), decision
 
@@ -184,7 +184,7 @@ class CoreDrivingEnv(gym.Env):
         self.core.begin(plan)
         self._plan = plan
         res = self.world.reset(EpisodeConfig(seed=plan.seed, traffic=plan.traffic,
-                                             start_s=plan.start_s, eval=plan.eval))
+                                             start_s=plan.start_s, evaluation=plan.evaluation))
         obs, decision = self._observe(res)
         if decision.done:
             raise RuntimeError(f'episode {plan.episode} ended at state 0')

@@ -82,7 +82,7 @@ class CuRLALapEnv(gym.Env):
         return info
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Options: traffic, start_s, lane, eval (EpisodeConfig fields)."""
+        """Options: traffic, start_s, lane, evaluation (EpisodeConfig fields)."""
         super().reset(seed=seed)
         if seed is None:
             seed = self._default_seed if self._last is None else None

@@ -47,7 +47,7 @@ class EpisodeConfig:
     """Start position of the ego along its lane, metres of arc length from the lap start."""
     lane: int = 0
     """Ego lane index, 0 = rightmost lane in the driving direction."""
-    eval: bool = False
+    evaluation: bool = False
     """Evaluation episode flag (echoed in the status so recordings know)."""
 
 

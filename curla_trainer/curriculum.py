@@ -242,7 +242,7 @@ class EpisodePlan:
     """Global episode index (training and evaluation, 0-based)."""
     train_episode: int
     """Training episodes done before this one (= this one's training index if training)."""
-    eval: bool
+    evaluation: bool
     """Evaluation episode: deterministic policy, lap start, does not count as training."""
     eval_index: int
     """Evaluation episodes done before this one (over the run)."""
@@ -274,7 +274,7 @@ class EpisodePlan:
         """The keyword arguments `EpisodeTracker.record` needs from the plan."""
         return dict(
             episode=self.episode, train_episode=self.train_episode, agent=self.agent,
-            stage=self.stage, eval=self.eval, seed=self.seed, traffic=self.traffic,
+            stage=self.stage, evaluation=self.evaluation, seed=self.seed, traffic=self.traffic,
             start_s=self.start_s, eval_action=self.eval_action,
         )
 
@@ -308,19 +308,19 @@ class StartPoints:
             return s
         return s % self.track_length_m
 
-    def start_for(self, eval: bool) -> float:  # mirrors the plan field
+    def start_for(self, evaluation: bool) -> float:  # mirrors the plan field
         """Where the next episode starts (wrapped), without starting it."""
-        if eval or self.policy is StartPolicy.LAP_START:
+        if evaluation or self.policy is StartPolicy.LAP_START:
             return 0.0
         return self._wrap(self.checkpoint_s)
 
-    def begin_episode(self, eval: bool) -> float:
+    def begin_episode(self, evaluation: bool) -> float:
         """Start an episode; returns its start_s."""
-        self._training = not eval
-        self._episode_start_s = 0.0 if eval else self.checkpoint_s
+        self._training = not evaluation
+        self._episode_start_s = 0.0 if evaluation else self.checkpoint_s
         if self.policy is StartPolicy.LAP_START:
             self._episode_start_s = 0.0
-        return self.start_for(eval)
+        return self.start_for(evaluation)
 
     def observe(self, laps: float) -> float:
         """Feed the episode's laps at a step; moves the checkpoint in training only.
@@ -463,7 +463,7 @@ class Curriculum:
         return EpisodePlan(
             episode=state.episodes_done,
             train_episode=state.train_done,
-            eval=is_eval,
+            evaluation=is_eval,
             eval_index=state.evals_done,
             agent=agent.name,
             stage=stage,
@@ -478,24 +478,24 @@ class Curriculum:
 
     def begin(self, plan: EpisodePlan) -> None:
         """Tell the start-point rule an episode starts (call before feeding its steps)."""
-        self.starts.begin_episode(plan.eval)
+        self.starts.begin_episode(plan.evaluation)
 
     def observe_laps(self, laps: float) -> None:
         """Feed a step's laps (moves the training checkpoint; no-op in evaluation)."""
         self.state.checkpoint_s = self.starts.observe(laps)
 
-    def report(self, episode: int, eval: bool, laps: float,
+    def report(self, episode: int, evaluation: bool, laps: float,
                steps: int = 0) -> None:
-        """Count a finished episode (pass the record's episode, eval, laps and steps)."""
+        """Count a finished episode (pass the record's episode, evaluation, laps and steps)."""
         plan = self.next_episode()
-        if plan is None or plan.episode != episode or plan.eval != bool(eval):
+        if plan is None or plan.episode != episode or plan.evaluation != bool(evaluation):
             raise CurriculumError(
-                f'report of episode {episode} (eval={eval}) does not match the plan '
-                f'{None if plan is None else (plan.episode, plan.eval)}'
+                f'report of episode {episode} (evaluation={evaluation}) does not match the plan '
+                f'{None if plan is None else (plan.episode, plan.evaluation)}'
             )
         state = self.state
         state.episodes_done += 1
-        if eval:
+        if evaluation:
             state.evals_done += 1
             state.round_laps.append(float(laps))
             if len(state.round_laps) >= self.config.round_episodes:
@@ -603,18 +603,18 @@ class EvalSchedule(Curriculum):
             return None
         j = self.state.evals_done
         return EpisodePlan(
-            episode=j, train_episode=0, eval=True, eval_index=j, agent=self.agent.name,
+            episode=j, train_episode=0, evaluation=True, eval_index=j, agent=self.agent.name,
             stage=2, reward=self.agent.reward, penalty=self.agent.penalty(2),
             traffic=self.config.traffic, seed=self.config.base_seed + j, start_s=0.0,
             start_policy=StartPolicy.LAP_START, eval_action=self.action,
         )
 
-    def report(self, episode: int, eval: bool, laps: float,
+    def report(self, episode: int, evaluation: bool, laps: float,
                steps: int = 0) -> None:
         """Count a finished evaluation episode."""
         plan = self.next_episode()
-        if plan is None or plan.episode != episode or not eval:
-            raise CurriculumError(f'report of episode {episode} (eval={eval}) does not match '
-                                  'the evaluation schedule')
+        if plan is None or plan.episode != episode or not evaluation:
+            raise CurriculumError(f'report of episode {episode} (evaluation={evaluation}) does '
+                                  'not match the evaluation schedule')
         self.state.episodes_done += 1
         self.state.evals_done += 1

@@ -173,7 +173,7 @@ class EpisodeRecord:
     """Agent name (sca, onefold, curla)."""
     stage: int
     """Curriculum stage: 1 before the switch, 2 from it."""
-    eval: bool
+    evaluation: bool
     """Evaluation episode (deterministic policy, lap start)."""
     laps: float
     """Laps driven (the paper's distance metric, 1.0 = one lap)."""
@@ -215,15 +215,29 @@ class EpisodeRecord:
         self.termination = parse_enum(Termination, self.termination)
 
     def as_row(self) -> dict:
-        """Field name -> plain value (the termination as its string)."""
-        row = asdict(self)
+        """Column name -> plain value (the termination as its string).
+
+        A metrics.csv row, an episode summary, an evaluation's JSON row.
+        """
+        row = {ROW_NAMES.get(k, k): v for k, v in asdict(self).items()}
         row['termination'] = self.termination.value
         return row
 
     @classmethod
+    def from_row(cls, row: Mapping) -> 'EpisodeRecord':
+        """Inverse of `as_row`."""
+        return cls(**{FIELD_NAMES.get(k, k): v for k, v in row.items()})
+
+    @classmethod
     def field_names(cls) -> tuple[str, ...]:
-        """Column order of metrics.csv."""
-        return tuple(f.name for f in fields(cls))
+        """Column order of metrics.csv (the column names of `as_row`)."""
+        return tuple(ROW_NAMES.get(f.name, f.name) for f in fields(cls))
+
+
+ROW_NAMES = {'evaluation': 'eval'}
+"""Fields whose column (metrics.csv, JSON summaries) has another name: files written
+before the field was renamed (it shadowed the builtin) keep reading, and new ones match."""
+FIELD_NAMES = {column: name for name, column in ROW_NAMES.items()}
 
 
 class EpisodeTracker:
@@ -349,7 +363,7 @@ class EpisodeTracker:
         train_episode: int,
         agent: str,
         stage: int,
-        eval: bool,  # the record's field name
+        evaluation: bool,  # the record's field name
         seed: int,
         traffic: int,
         start_s: float,
@@ -368,7 +382,7 @@ class EpisodeTracker:
             train_episode=int(train_episode),
             agent=str(agent),
             stage=int(stage),
-            eval=bool(eval),
+            evaluation=bool(evaluation),
             laps=self.laps,
             distance_m=self.distance_m,
             time_s=time_s,

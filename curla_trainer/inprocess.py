@@ -28,16 +28,16 @@ def run_episode(world: World, encoder, agent, core: TrainerCore,
     if plan is None:
         return None, 0
     core.begin(plan)
-    if plan.eval:
+    if plan.evaluation:
         agent.set_mode(AgentMode.EVAL, eval_action=plan.eval_action or None)
     else:
         agent.set_mode(AgentMode.TRAIN)
     res = world.reset(EpisodeConfig(seed=plan.seed, traffic=plan.traffic,
-                                    start_s=plan.start_s, eval=plan.eval))
+                                    start_s=plan.start_s, evaluation=plan.evaluation))
     states = 0
     while True:
         latent = encoder(res.image)
-        status = res.status_values(world.episode, plan.eval)
+        status = res.status_values(world.episode, plan.evaluation)
         decision = core.on_step(status, res.sim_time_ns)
         action = agent.on_step(latent, res.status.measurements(), decision.reward,
                                decision.done, res.step, truncated=decision.truncated).action
@@ -182,7 +182,7 @@ def train(params: dict, run_dir: Path, resume: bool = False,
                     break
                 echo(progress_line(record, loop.core.curriculum, states,
                                    time.perf_counter() - t0))
-                if record.eval and best.improves(record):
+                if record.evaluation and best.improves(record):
                     loop.agent.save(best.path.with_suffix('.pt'))
                     best.save(record)
                 if loop.core.checkpoint_due:

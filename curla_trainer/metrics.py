@@ -13,7 +13,7 @@ from dataclasses import fields
 from pathlib import Path
 
 from curla_sim.files import atomic_write_text
-from curla_trainer.episode import EpisodeRecord
+from curla_trainer.episode import ROW_NAMES, EpisodeRecord
 from curla_trainer.errors import CurlaTrainerError
 
 METRICS_FILE = 'metrics.csv'
@@ -21,7 +21,7 @@ COLUMNS = EpisodeRecord.field_names()
 # Columns added after files were first written: a file without them still reads (their
 # defaults), so published metrics stay plottable.
 LATER_COLUMNS = {'total_steps': 0, 'eval_action': '', 'contact_steps': 0}
-_TYPES = {f.name: f.type for f in fields(EpisodeRecord)}
+_TYPES = {ROW_NAMES.get(f.name, f.name): f.type for f in fields(EpisodeRecord)}
 _TRUE = {'1', 'true', 'True'}
 _FALSE = {'0', 'false', 'False'}
 
@@ -30,9 +30,7 @@ class MetricsError(CurlaTrainerError):
     """metrics.csv is missing, has other columns, or holds an unreadable value."""
 
 
-def _format(name: str, value) -> str:
-    if name == 'termination':
-        return value.value
+def _format(value) -> str:
     if isinstance(value, bool):
         return '1' if value else '0'
     if isinstance(value, float):
@@ -43,7 +41,7 @@ def _format(name: str, value) -> str:
 def _row_text(record: EpisodeRecord) -> str:
     buf = io.StringIO()
     csv.writer(buf, lineterminator='\n').writerow(
-        [_format(name, getattr(record, name)) for name in COLUMNS]
+        [_format(value) for value in record.as_row().values()]
     )
     return buf.getvalue()
 
@@ -139,7 +137,7 @@ def read_records(path: str | os.PathLike) -> list[EpisodeRecord]:
         if not row:
             continue
         values = {name: _parse(name, row[i], line) for name, i in index.items()}
-        records.append(EpisodeRecord(**{**LATER_COLUMNS, **values}))
+        records.append(EpisodeRecord.from_row({**LATER_COLUMNS, **values}))
     return records
 
 
@@ -179,7 +177,7 @@ class TensorBoardLogger:
         `eval_mean/` (a run evaluating with both gets two curves, not one zigzag).
         """
         prefix = 'train'
-        if record.eval:
+        if record.evaluation:
             prefix = 'eval_mean' if record.eval_action == 'mean' else 'eval'
         for name in TB_SCALARS:
             self._writer.add_scalar(

@@ -38,7 +38,7 @@ class FigureSpec:
     """Figure title."""
     field: str
     """EpisodeRecord field on the y axis."""
-    eval: bool
+    evaluation: bool
     """Evaluation episodes (True) or training episodes (False)."""
     ylabel: str
     """Y axis label."""
@@ -137,7 +137,7 @@ def _labels(runs: list[Run]) -> list[str]:
 
 def eval_actions(run: Run) -> list[str]:
     """The evaluation actions of the run's evaluation rows, in first-seen order."""
-    return list(dict.fromkeys(r.eval_action for r in run.records if r.eval))
+    return list(dict.fromkeys(r.eval_action for r in run.records if r.evaluation))
 
 
 def series(run: Run, spec: FigureSpec,
@@ -146,7 +146,7 @@ def series(run: Run, spec: FigureSpec,
 
     `action` keeps only the evaluation episodes of that evaluation action (None: all).
     """
-    chosen = [r for r in run.records if r.eval == spec.eval
+    chosen = [r for r in run.records if r.evaluation == spec.evaluation
               and (action is None or r.eval_action == action)]
     x = np.array([r.train_episode for r in chosen], dtype=float)
     y = np.array([float(getattr(r, spec.field)) for r in chosen], dtype=float)
@@ -173,7 +173,7 @@ def plot_runs(
     for spec in FIGURES:
         curves = []  # (run index, label, line style, x, y)
         for i, (run, label) in enumerate(zip(runs, labels, strict=True)):
-            actions = eval_actions(run) if spec.eval else []
+            actions = eval_actions(run) if spec.evaluation else []
             if len(actions) < 2:
                 curves.append((i, label, '-', *series(run, spec)))
                 continue

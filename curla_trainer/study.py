@@ -419,12 +419,12 @@ def seed_figures(run: SeedRun, actions: Sequence[str] = STUDY_EVAL_ACTIONS) -> d
     out: dict[str, float | None] = {}
     budget = max((r.total_steps for r in records), default=0)
     since = (1.0 - LAST_FRACTION) * budget
-    train = [r for r in records if not r.eval]
+    train = [r for r in records if not r.evaluation]
     late = [r for r in train if r.total_steps >= since]
     out['train_laps'] = _mean([r.laps for r in late])
     out['train_kmh'] = _mean([r.avg_speed_kmh for r in late])
     for action in actions:
-        evals = [r for r in records if r.eval and r.eval_action == action]
+        evals = [r for r in records if r.evaluation and r.eval_action == action]
         late_eval = [r for r in evals if r.total_steps >= since]
         out[f'eval_laps_{action}'] = _mean([r.laps for r in late_eval])
         out[f'eval_kmh_{action}'] = _mean([r.avg_speed_kmh for r in late_eval])
@@ -684,7 +684,7 @@ class CurveSpec:
     name: str
     title: str
     field: str
-    eval: bool
+    evaluation: bool
     action: str
     ylabel: str
     paper_key: str = ''
@@ -716,8 +716,8 @@ def seed_curve(run: SeedRun, spec: CurveSpec, x_field: str,
     """(x, EMA-smoothed y) of one seed's episodes of the curve's kind, in episode order."""
     from curla_trainer.plots import ema_tensorboard
 
-    chosen = [r for r in run.records if r.eval == spec.eval
-              and (not spec.eval or r.eval_action == spec.action)]
+    chosen = [r for r in run.records if r.evaluation == spec.evaluation
+              and (not spec.evaluation or r.eval_action == spec.action)]
     x = np.array([getattr(r, x_field) for r in chosen], dtype=float)
     y = np.array([float(getattr(r, spec.field)) for r in chosen], dtype=float)
     return x, ema_tensorboard(y, smoothing)
@@ -806,7 +806,7 @@ def _switch_x(seeds: Sequence[SeedRun], x_field: str) -> float | None:
     """Mean over seeds of the first stage-2 training row's x (None if none switched)."""
     xs = []
     for r in seeds:
-        first = next((e for e in r.records if not e.eval and e.stage == 2), None)
+        first = next((e for e in r.records if not e.evaluation and e.stage == 2), None)
         if first is not None:
             # The switch comes before that episode: its start, not its end.
             xs.append(first.train_episode if x_field == 'train_episode'

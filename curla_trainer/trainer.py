@@ -159,8 +159,8 @@ def trainer_config(p: dict, switches_eval_action: bool = False) -> TrainerConfig
 def progress_line(record: EpisodeRecord, curriculum: Curriculum, states: int,
                   wall_s: float) -> str:
     """The one line per episode that `curla train`, `eval` and `drive` print."""
-    kind = 'eval ' if record.eval else 'train'
-    if record.eval and record.eval_action == 'mean':
+    kind = 'eval ' if record.evaluation else 'train'
+    if record.evaluation and record.eval_action == 'mean':
         kind = 'eval mean'  # the paper's greedy clip(mean); plain 'eval' is E[clip(a)]
     return (f'episode {record.episode:>5} [{kind}] {curriculum.progress(record)} '
             f'stage {record.stage} '
@@ -284,7 +284,7 @@ class TrainerCore:
         """Start `plan`'s episode: the next on_step is its state 0."""
         self.plan = plan
         self.curriculum.begin(plan)
-        self._step_limit = None if plan.eval else self.curriculum.steps_left
+        self._step_limit = None if plan.evaluation else self.curriculum.steps_left
         self.tracker.reset(step_limit=self._step_limit)
         self._reward_fn = plan.step_reward(self.config.reward)
         self._step = 0
@@ -300,7 +300,7 @@ class TrainerCore:
             reward = self._reward_fn(status['alpha'], status['d'], status['speed_kmh'],
                                      status['collision_intensity'], terminal=reason)
         outcome = self.tracker.step(base._replace(reward=reward))
-        if not self.plan.eval:
+        if not self.plan.evaluation:
             self.curriculum.observe_laps(base.laps)
         self._step += 1
         record = self._finish() if outcome.done else None
@@ -318,7 +318,7 @@ class TrainerCore:
         plan = self.plan
         record = self.tracker.record(**plan.record_fields(),
                                      wall_time_s=time.time() - self._t_start)
-        self.curriculum.report(record.episode, record.eval, record.laps, record.steps)
+        self.curriculum.report(record.episode, record.evaluation, record.laps, record.steps)
         record.total_steps = self.curriculum.state.train_steps
         if self._metrics is not None:
             self._metrics.write(record)

@@ -29,7 +29,7 @@ def test_synthetic_stream_covers_each_ending(run):
     assert [r.termination for r in records] == [
         Termination.OFF_LANE, Termination.LAPS_DONE, Termination.STOPPED]
     assert [r.collisions for r in records] == [2, 0, 1]  # steps 10-11 are one contact
-    assert records[1].steps == 44 and records[1].eval
+    assert records[1].steps == 44 and records[1].evaluation
     # below 1 km/h from step 29 (0.5 km/h); 5 s at 20 Hz later is step 129
     assert records[2].steps == 129
 

@@ -53,14 +53,15 @@ def test_budget_schedule_hand_computed():
     assert snapshot(cur) == (False, 1, False, 1000, 0)
 
     plan = cur.next_episode()
-    assert (plan.episode, plan.eval, plan.stage, plan.seed, plan.traffic) == (0, False, 1, 10, 0)
+    assert (plan.episode, plan.evaluation, plan.stage, plan.seed, plan.traffic) == (
+        0, False, 1, 10, 0)
     cur.report(0, False, 0.1, steps=300)
     assert snapshot(cur) == (False, 1, False, 700, 300)       # 300 // 400 = 0 rounds owed
 
     cur.report(1, False, 0.1, steps=128)
     assert snapshot(cur) == (True, 1, False, 572, 428)        # 428 // 400 = 1 round owed
     plan = cur.next_episode()
-    assert (plan.episode, plan.eval, plan.train_episode, plan.stage, plan.traffic,
+    assert (plan.episode, plan.evaluation, plan.train_episode, plan.stage, plan.traffic,
             plan.penalty, plan.seed, plan.start_s) == (
         2, True, 2, 1, 0, False, 10 + EVAL_SEED_OFFSET, 0.0)  # evaluated in stage 1
     cur.report(2, True, 0.2)
@@ -71,12 +72,12 @@ def test_budget_schedule_hand_computed():
     assert cur.state.switched_at == 3                         # after 3 training episodes
 
     plan = cur.next_episode()
-    assert (plan.episode, plan.eval, plan.seed, plan.traffic, plan.penalty) == (
+    assert (plan.episode, plan.evaluation, plan.seed, plan.traffic, plan.penalty) == (
         4, False, 13, 20, True)
     cur.report(4, False, 0.3, steps=450)
     assert snapshot(cur) == (True, 2, False, 121, 879)        # 879 // 400 = 2 > 1 round
     plan = cur.next_episode()
-    assert (plan.episode, plan.eval, plan.stage, plan.traffic, plan.seed) == (
+    assert (plan.episode, plan.evaluation, plan.stage, plan.traffic, plan.seed) == (
         5, True, 2, 20, 11 + EVAL_SEED_OFFSET)
 
     cur.report(5, True, 0.3)
@@ -95,10 +96,10 @@ def test_an_episode_over_two_eval_marks_owes_two_rounds_back_to_back():
     kinds = []
     while cur.eval_due:
         plan = cur.next_episode()
-        kinds.append((plan.episode, plan.eval, plan.seed))
-        cur.report(plan.episode, plan.eval, 0.0)
+        kinds.append((plan.episode, plan.evaluation, plan.seed))
+        cur.report(plan.episode, plan.evaluation, 0.0)
     assert kinds == [(1, True, EVAL_SEED_OFFSET), (2, True, EVAL_SEED_OFFSET + 1)]
-    assert cur.next_episode().eval is False
+    assert cur.next_episode().evaluation is False
 
 
 def test_explicit_switch_step_and_fraction():
@@ -219,7 +220,7 @@ EXPECTED = [
 
 
 def rows(records):
-    return [(r.episode, r.eval, r.stage, r.steps, r.termination, r.total_steps, r.seed)
+    return [(r.episode, r.evaluation, r.stage, r.steps, r.termination, r.total_steps, r.seed)
             for r in records]
 
 
@@ -321,8 +322,8 @@ def test_checkpoints_are_due_in_training_but_never_in_an_eval_schedule():
         assert not evals.checkpoint_due
         assert decisions[-1].truncated  # the step cap, no budget
     assert evals.finished
-    assert [(r.episode, r.eval, r.seed, r.steps, r.total_steps, r.termination) for r in records
-            ] == [(0, True, 4, 10, 0, Termination.STEP_CAP), (1, True, 5, 10, 0,
+    assert [(r.episode, r.evaluation, r.seed, r.steps, r.total_steps, r.termination)
+            for r in records] == [(0, True, 4, 10, 0, Termination.STEP_CAP), (1, True, 5, 10, 0,
                                                               Termination.STEP_CAP)]
 
 
@@ -333,7 +334,7 @@ def test_progress_line_shows_steps_or_episodes():
     assert line.startswith('episode     0 [train] steps 40/100 stage 1 ')
     assert 'step_cap ' in line and line.endswith('41 steps  20.5 steps/s')
     schedule = EvalSchedule('curla', 3)
-    rec = EpisodeRecord(**{**record.as_row(), 'episode': 1, 'eval': True})
+    rec = EpisodeRecord.from_row({**record.as_row(), 'episode': 1, 'eval': True})
     assert progress_line(rec, schedule, 41, 1.0).startswith('episode     1 [eval ] eval 2/3 ')
 
 
@@ -383,7 +384,7 @@ def test_budget_text():
 
 def test_metrics_without_total_steps_read_as_zero(tmp_path):
     record = EpisodeRecord(
-        episode=0, train_episode=0, agent='curla', stage=1, eval=False, laps=0.25,
+        episode=0, train_episode=0, agent='curla', stage=1, evaluation=False, laps=0.25,
         distance_m=250.0, time_s=25.0, avg_speed_kmh=36.0, collisions=1,
         collisions_per_km=4.0, episode_return=12.5, steps=500, termination='off_lane', seed=1,
         traffic=0, start_s=0.0, wall_time_s=3.5, total_steps=500, contact_steps=3)
@@ -412,10 +413,10 @@ def test_eval_schedule_plans_seeds_and_finishes():
     while (plan := schedule.next_episode()) is not None:
         assert schedule.next_episode() == plan  # asking twice gives the same plan
         plans.append(plan)
-        schedule.report(plan.episode, plan.eval, 0.5, steps=100)
+        schedule.report(plan.episode, plan.evaluation, 0.5, steps=100)
     assert [p.seed for p in plans] == [7, 8, 9]
     assert [p.episode for p in plans] == [0, 1, 2]
-    assert all(p.eval and p.start_s == 0.0 and p.traffic == 5 and p.stage == 2 and p.penalty
+    assert all(p.evaluation and p.start_s == 0.0 and p.traffic == 5 and p.stage == 2 and p.penalty
                and p.start_policy is StartPolicy.LAP_START for p in plans)
     assert schedule.finished
     assert (schedule.state.evals_done, schedule.state.train_steps) == (3, 0)

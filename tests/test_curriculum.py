@@ -26,7 +26,7 @@ def run_all(cur, laps=0.0):
     plans = []
     while (plan := cur.next_episode()) is not None:
         plans.append(plan)
-        cur.report(plan.episode, plan.eval, laps)
+        cur.report(plan.episode, plan.evaluation, laps)
     return plans
 
 
@@ -43,14 +43,14 @@ def test_unknown_agent_lists_valid_names():
 
 def test_eval_cadence_and_counts():
     plans = run_all(Curriculum.from_name('curla', SMALL))
-    kinds = ''.join('E' if p.eval else 'T' for p in plans)
+    kinds = ''.join('E' if p.evaluation else 'T' for p in plans)
     # 12 training episodes, an evaluation after every 4: none before the first.
     assert kinds == 'TTTTETTTTETTTTE'
     assert [p.episode for p in plans] == list(range(15))
-    train = [p for p in plans if not p.eval]
+    train = [p for p in plans if not p.evaluation]
     assert [p.train_episode for p in train] == list(range(12))
     assert [p.seed for p in train] == list(range(100, 112))
-    evals = [p for p in plans if p.eval]
+    evals = [p for p in plans if p.evaluation]
     assert [p.train_episode for p in evals] == [4, 8, 12]
     assert [p.seed for p in evals] == [100 + EVAL_SEED_OFFSET + i for i in range(3)]
     assert all(p.start_s == 0.0 and p.start_policy is StartPolicy.LAP_START for p in evals)
@@ -66,7 +66,7 @@ def test_eval_cadence_and_counts():
     ],
 )
 def test_agents_at_the_switch(name, reward, stage1, stage2):
-    plans = [p for p in run_all(Curriculum.from_name(name, SMALL)) if not p.eval]
+    plans = [p for p in run_all(Curriculum.from_name(name, SMALL)) if not p.evaluation]
     before, after = plans[5], plans[6]  # training episodes 5 and 6; the switch is at 6
     assert (before.stage, after.stage) == (1, 2)
     assert all(p.reward is reward for p in plans)
@@ -77,14 +77,14 @@ def test_agents_at_the_switch(name, reward, stage1, stage2):
 
 def test_eval_runs_in_the_current_stage():
     plans = run_all(Curriculum.from_name('curla', SMALL))
-    evals = [p for p in plans if p.eval]
+    evals = [p for p in plans if p.evaluation]
     assert [(p.stage, p.traffic, p.penalty) for p in evals] == [
         (1, 0, False), (2, 20, True), (2, 20, True)]
 
 
 def test_no_eval_when_eval_every_is_zero():
     cfg = CurriculumConfig(train_episodes=3, switch_episode=2, eval_every=0)
-    assert [p.eval for p in run_all(Curriculum.from_name('sca', cfg))] == [False] * 3
+    assert [p.evaluation for p in run_all(Curriculum.from_name('sca', cfg))] == [False] * 3
 
 
 def gated(**kw):
@@ -99,9 +99,9 @@ def drive(cur, eval_laps):
     laps = iter(eval_laps)
     stages = []
     while (plan := cur.next_episode()) is not None:
-        if not plan.eval:
+        if not plan.evaluation:
             stages.append(plan.stage)
-        cur.report(plan.episode, plan.eval, next(laps, 0.0) if plan.eval else 2.0)
+        cur.report(plan.episode, plan.evaluation, next(laps, 0.0) if plan.evaluation else 2.0)
     return stages
 
 
@@ -138,7 +138,7 @@ def test_state_round_trips_through_json_mid_run():
         plan = cur.next_episode()
         cur.begin(plan)
         cur.observe_laps(0.12)
-        cur.report(plan.episode, plan.eval, 0.12)
+        cur.report(plan.episode, plan.evaluation, 0.12)
     text = cur.to_json()
     json.loads(text)
     again = Curriculum.from_json(text, track_length_m=1000.0)
@@ -156,26 +156,26 @@ def test_state_version_checked():
 
 def test_start_points_checkpoint_rule():
     sp = StartPoints(StartPolicy.CHECKPOINT, 50.0, track_length_m=1000.0)
-    assert sp.begin_episode(eval=False) == 0.0
+    assert sp.begin_episode(evaluation=False) == 0.0
     sp.observe(0.049)   # 49 m: no checkpoint yet
     assert sp.checkpoint_s == 0.0
     sp.observe(0.1234)  # 123.4 m -> 100 m
     assert sp.checkpoint_s == 100.0
-    assert sp.begin_episode(eval=True) == 0.0      # evaluation: lap start
+    assert sp.begin_episode(evaluation=True) == 0.0      # evaluation: lap start
     sp.observe(0.9)                                # ignored in evaluation
     assert sp.checkpoint_s == 100.0
-    assert sp.begin_episode(eval=False) == 100.0   # training resumes at the checkpoint
+    assert sp.begin_episode(evaluation=False) == 100.0   # training resumes at the checkpoint
     sp.observe(0.95)                               # 100 + 950 = 1050 m -> 1050
     sp.observe(0.5)                                # fell back (reversing): kept
     assert sp.checkpoint_s == 1050.0
-    assert sp.begin_episode(eval=False) == 50.0    # wrapped at the lap length
+    assert sp.begin_episode(evaluation=False) == 50.0    # wrapped at the lap length
 
 
 def test_start_points_off_is_lap_start():
     sp = StartPoints('lap_start', 50.0, track_length_m=1000.0)
-    sp.begin_episode(eval=False)
+    sp.begin_episode(evaluation=False)
     sp.observe(0.5)
-    assert sp.begin_episode(eval=False) == 0.0
+    assert sp.begin_episode(evaluation=False) == 0.0
 
 
 def test_curriculum_plans_training_start_at_checkpoint():
@@ -183,7 +183,7 @@ def test_curriculum_plans_training_start_at_checkpoint():
     plan = cur.next_episode()
     cur.begin(plan)
     cur.observe_laps(0.26)  # 260 m -> 250 m
-    cur.report(plan.episode, plan.eval, 0.26)
+    cur.report(plan.episode, plan.evaluation, 0.26)
     assert cur.next_episode().start_s == 250.0
     assert cur.state.checkpoint_s == 250.0
 
@@ -217,18 +217,18 @@ def test_pure_loop_end_to_end(tmp_path):
                 reason = tracker.check(status)
                 r = 0.0 if k == 0 else reward_fn(0.0, 0.0, 36.0, 0.0, terminal=reason)
                 outcome = tracker.step(status._replace(reward=r))
-                if not plan.eval:
+                if not plan.evaluation:
                     cur.observe_laps(status.laps)
                 if outcome.done:
                     break
                 k += 1
             rec = tracker.record(**plan.record_fields())
             writer.write(rec)
-            cur.report(rec.episode, rec.eval, rec.laps)
+            cur.report(rec.episode, rec.evaluation, rec.laps)
     rows = read_records(tmp_path / 'metrics.csv')
     # 3 laps of 120 m at 10 m/s: 36 s, 360 transitions of reward 11/15
     # (eq 8 figure at 36 km/h: 0.5 + 0.5 * 21 / 45).
-    assert [(r.eval, r.stage, r.traffic, r.steps) for r in rows] == [
+    assert [(r.evaluation, r.stage, r.traffic, r.steps) for r in rows] == [
         (False, 1, 0, 360), (False, 2, 20, 360), (True, 2, 20, 360)]
     assert all(r.termination.value == 'laps_done' for r in rows)
     assert rows[0].episode_return == pytest.approx(264.0)

@@ -13,7 +13,7 @@ from curla_trainer.errors import ConfigError
 
 pytestmark = pytest.mark.unit
 
-META = dict(episode=7, train_episode=5, agent='curla', stage=1, eval=False, seed=3,
+META = dict(episode=7, train_episode=5, agent='curla', stage=1, evaluation=False, seed=3,
             traffic=0, start_s=50.0)
 
 

@@ -25,7 +25,7 @@ BOTH = ('mean', 'expected')
 
 
 def plan_row(plan):
-    return (plan.episode, plan.eval, plan.eval_action, plan.seed, plan.stage)
+    return (plan.episode, plan.evaluation, plan.eval_action, plan.seed, plan.stage)
 
 
 def test_a_round_plans_mean_then_expected_on_one_seed_and_counts_once():
@@ -82,8 +82,8 @@ def test_one_action_keeps_the_old_seeds_and_old_states_read():
     seeds = []
     for episode in range(6):
         plan = cur.next_episode()
-        seeds.append((plan.eval, plan.eval_action, plan.seed))
-        cur.report(episode, plan.eval, 0.0, steps=1)
+        seeds.append((plan.evaluation, plan.eval_action, plan.seed))
+        cur.report(episode, plan.evaluation, 0.0, steps=1)
     off = 5 + EVAL_SEED_OFFSET
     assert seeds == [(False, '', 5), (True, 'expected', off), (True, 'expected', off + 1),
                      (False, '', 6), (True, 'expected', off + 2), (True, 'expected', off + 3)]
@@ -130,7 +130,7 @@ def test_records_carry_the_action_into_metrics_csv(tmp_path):
             k += 1
         lines.append(progress_line(decision.record, core.curriculum, k + 1, 1.0))
     core.close()
-    rows = [(r.eval, r.eval_action, r.seed) for r in read_records(tmp_path / 'metrics.csv')]
+    rows = [(r.evaluation, r.eval_action, r.seed) for r in read_records(tmp_path / 'metrics.csv')]
     assert rows == [(False, '', 0), (False, '', 1), (True, 'mean', EVAL_SEED_OFFSET),
                     (True, 'expected', EVAL_SEED_OFFSET)]
     assert '[eval mean]' in lines[2] and '[eval ]' in lines[3]
@@ -162,7 +162,7 @@ def test_contact_steps_count_every_state_in_contact():
     for k, hit in enumerate(intensities):
         tracker.step(StepStatus(0.05 * k, 36.0, 0.0, 0.001 * k, hit, 0.0))
     tracker.abort()
-    record = tracker.record(episode=0, train_episode=0, agent='curla', stage=2, eval=False,
+    record = tracker.record(episode=0, train_episode=0, agent='curla', stage=2, evaluation=False,
                             seed=0, traffic=20, start_s=0.0)
     # Above 1.0: states 1, 2 (one contact) and 4 (another): 2 events, 3 states of 7.
     assert (record.collisions, record.contact_steps, record.steps) == (2, 3, 6)

@@ -209,7 +209,7 @@ def test_a_bad_track_file_fails_naming_the_file(tiny_run, tmp_path, capsys):
 
 
 def record(**kw):
-    base = dict(episode=0, train_episode=0, agent='curla', stage=2, eval=True, laps=1.0,
+    base = dict(episode=0, train_episode=0, agent='curla', stage=2, evaluation=True, laps=1.0,
                 distance_m=1000.0, time_s=100.0, avg_speed_kmh=30.0, collisions=0,
                 collisions_per_km=0.0, episode_return=10.0, steps=100,
                 termination=Termination.LAPS_DONE, seed=0, traffic=0, start_s=0.0)
@@ -354,7 +354,7 @@ FIELDS = ('laps', 'time_s', 'collisions', 'episode_return', 'steps', 'terminatio
 @slow
 def test_evaluation_is_deterministic_on_the_empty_road(two_episodes):
     first, second = two_episodes
-    assert [(r.episode, r.eval, r.seed, r.traffic, r.start_s, r.stage, r.total_steps)
+    assert [(r.episode, r.evaluation, r.seed, r.traffic, r.start_s, r.stage, r.total_steps)
             for r in two_episodes] == [(0, True, 0, 0, 0.0, 2, 0), (1, True, 1, 0, 0.0, 2, 0)]
     assert (first.steps, first.termination) == (40, Termination.STEP_CAP)
     assert {f: getattr(first, f) for f in FIELDS} == {f: getattr(second, f) for f in FIELDS}

@@ -48,7 +48,7 @@ def test_train_runs_the_curriculum_over_the_graph_and_its_bag_matches(params_fil
 
     records = read_records(run / 'metrics.csv')
     # 3 training episodes and the evaluation earned after the 2nd, in order; stage 2 from 2.
-    assert [(r.episode, r.eval, r.train_episode, r.stage) for r in records] == [
+    assert [(r.episode, r.evaluation, r.train_episode, r.stage) for r in records] == [
         (0, False, 0, 1), (1, False, 1, 1), (2, True, 2, 2), (3, False, 2, 2)]
     assert all(r.steps > 0 and r.termination.value != 'aborted' for r in records)
     assert (run / 'checkpoints').is_dir() and (run / 'trainer_state.json').exists()
@@ -85,5 +85,5 @@ def test_train_runs_the_curriculum_over_the_graph_and_its_bag_matches(params_fil
                  cwd=tmp_path)
     assert out.returncode == 0, out.stdout + out.stderr
     records = read_records(run / 'metrics.csv')
-    assert [(r.episode, r.eval, r.train_episode, r.stage) for r in records][4:] == [
+    assert [(r.episode, r.evaluation, r.train_episode, r.stage) for r in records][4:] == [
         (4, False, 3, 2), (5, True, 4, 2)]

@@ -19,7 +19,8 @@ pytestmark = pytest.mark.unit
 
 def make_record(i, **kw):
     base = dict(
-        episode=i, train_episode=i - i // 11, agent='curla', stage=1 + (i >= 5), eval=i % 11 == 10,
+        episode=i, train_episode=i - i // 11, agent='curla', stage=1 + (i >= 5),
+        evaluation=i % 11 == 10,
         laps=0.1 * i + 1e-13, distance_m=123.456789012345 * i, time_s=1.0 / 3.0 + i,
         avg_speed_kmh=22.2 + i, collisions=i % 3, collisions_per_km=1.0 / 7.0,
         episode_return=-0.1 - i, steps=100 + i, termination=Termination.STOPPED, seed=5 + i,

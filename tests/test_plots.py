@@ -55,7 +55,7 @@ def write_run(run_dir, agent, n_train=20, eval_every=5, config=True):
             for is_eval in (False, True) if (t + 1) % eval_every == 0 else (False,):
                 w.write(EpisodeRecord(
                     episode=episode, train_episode=t + is_eval, agent=agent, stage=1,
-                    eval=is_eval, laps=0.05 * t, distance_m=80.0 * t, time_s=10.0 + t,
+                    evaluation=is_eval, laps=0.05 * t, distance_m=80.0 * t, time_s=10.0 + t,
                     avg_speed_kmh=3.6 * 8.0 * t / (10.0 + t), collisions=t % 2,
                     collisions_per_km=0.5, episode_return=float(t), steps=100,
                     termination='off_lane', seed=t, traffic=0, start_s=0.0))
@@ -80,7 +80,7 @@ def test_plot_skips_eval_figures_without_eval_episodes(tmp_path):
     write_run(tmp_path / 'A', 'onefold', n_train=4, eval_every=100)
     assert main(['plot', str(tmp_path / 'A')]) == 0
     names = sorted(p.name for p in (tmp_path / 'A' / 'figures').iterdir())
-    assert names == sorted(s.filename for s in FIGURES if not s.eval)
+    assert names == sorted(s.filename for s in FIGURES if not s.evaluation)
 
 
 def test_plot_of_a_non_run_is_one_line_error(tmp_path, capsys):
@@ -96,13 +96,13 @@ def test_a_run_with_both_evaluation_actions_gets_a_curve_per_action(tmp_path):
                 [(False, ''), (True, 'mean'), (True, 'expected')] * 3):
             w.write(EpisodeRecord(
                 episode=episode, train_episode=episode // 3 + is_eval, agent='curla', stage=1,
-                eval=is_eval, laps=0.1 if action == 'mean' else 0.2, distance_m=100.0,
+                evaluation=is_eval, laps=0.1 if action == 'mean' else 0.2, distance_m=100.0,
                 time_s=10.0, avg_speed_kmh=36.0, collisions=0, collisions_per_km=0.0,
                 episode_return=1.0, steps=100, termination='off_lane', seed=episode,
                 traffic=0, start_s=0.0, eval_action=action))
     run = load_run(run_dir)
     assert eval_actions(run) == ['mean', 'expected']
-    spec = next(s for s in FIGURES if s.eval and s.field == 'laps')
+    spec = next(s for s in FIGURES if s.evaluation and s.field == 'laps')
     assert series(run, spec, 'mean')[1].tolist() == [0.1] * 3
     assert series(run, spec, 'expected')[0].tolist() == [1.0, 2.0, 3.0]
     assert len(series(run, spec)[0]) == 6

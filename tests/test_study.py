@@ -22,7 +22,7 @@ def record(episode, train_episode, total_steps, stage, eval_action='', laps=0.0,
            distance_m=0.0, collisions=0, contact_steps=0, wall=0.0, traffic=0):
     return EpisodeRecord(
         episode=episode, train_episode=train_episode, agent='x', stage=stage,
-        eval=bool(eval_action), laps=laps, distance_m=distance_m, time_s=10.0,
+        evaluation=bool(eval_action), laps=laps, distance_m=distance_m, time_s=10.0,
         avg_speed_kmh=kmh, collisions=collisions, collisions_per_km=0.0, episode_return=0.0,
         steps=EP_STEPS - 1, termination='step_cap', seed=episode, traffic=traffic,
         start_s=0.0, wall_time_s=wall, total_steps=total_steps, eval_action=eval_action,
@@ -218,7 +218,7 @@ def test_study_run_tiny_budget_produces_the_layout(tmp_path):
     assert (run_dir / 'checkpoints' / 'agent.pt').exists()
     runs = study.load_study(tmp_path / 'tree')
     records = runs[0].records
-    evals = [r for r in records if r.eval]
+    evals = [r for r in records if r.evaluation]
     assert [r.eval_action for r in evals][:2] == ['mean', 'expected']
     assert evals[0].seed == evals[1].seed and max(r.total_steps for r in records) == 200
     final = json.loads((seed / 'final_eval.json').read_text())

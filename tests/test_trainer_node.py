@@ -66,7 +66,7 @@ def _run(ros, tmp_path, drop_first=False):
 def test_trainer_node_runs_episodes_against_the_sim(ros, tmp_path):
     records, statuses, rewards, modes, summaries, saves = _run(ros, tmp_path)
     # Two training episodes, then the evaluation they earned; stage 2 from episode 1.
-    assert [(r.eval, r.stage, r.traffic) for r in records] == [
+    assert [(r.evaluation, r.stage, r.traffic) for r in records] == [
         (False, 1, 0), (False, 2, 2), (True, 2, 2)]
     assert all(r.termination.value == 'step_cap' and r.steps == 15 for r in records)
     # Every reward answers a status with the same stamp; one per state, none twice.

@@ -208,7 +208,7 @@ class SimNode(Node):
         # of the step is published, which takes it off the lockstep critical path.
         self._pub_image.publish(convert.image_msg(stamp, res.image))
         ep = self.world.episode_config
-        self._pub_status.publish(convert.status_msg(stamp, res, self.world.episode, ep.eval))
+        self._pub_status.publish(convert.status_msg(stamp, res, self.world.episode, ep.evaluation))
         self._pub_clock.publish(convert.clock_msg(stamp))
         self._pub_collision.publish(convert.collision_msg(stamp, res))
         self._pub_odom.publish(convert.odom_msg(stamp, res))

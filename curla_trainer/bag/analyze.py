@@ -87,7 +87,7 @@ def _context(summary: Mapping, episode: int, evaluation: bool) -> dict:
                 'start_s': 0.0, 'wall_time_s': 0.0, 'total_steps': 0, 'eval_action': ''}
     out = {k: summary.get(k, v) for k, v in defaults.items()}
     out['episode'] = int(summary.get('episode', episode))
-    out['eval'] = bool(summary.get('eval', evaluation))
+    out['evaluation'] = bool(summary.get('eval', evaluation))
     return out
 
 
@@ -155,7 +155,7 @@ def analyze_bag(path, rules: EpisodeRules | None = None) -> tuple[list[EpisodeAn
 def compare_records(ours: EpisodeRecord, theirs: EpisodeRecord,
                     fields: Iterable[str] | None = None) -> dict[str, tuple]:
     """Fields whose values differ: name -> (recomputed, live). Empty when they agree."""
-    names = fields or ('eval', 'laps', 'distance_m', 'time_s', 'avg_speed_kmh', 'collisions',
+    names = fields or ('evaluation', 'laps', 'distance_m', 'time_s', 'avg_speed_kmh', 'collisions',
                        'collisions_per_km', 'episode_return', 'steps', 'termination')
     diffs = {}
     for name in names:

@@ -103,7 +103,7 @@ def _analyze(args) -> int:
         for a in analyses:
             r = a.record
             note = '' if a.complete else '  (bag ends mid-episode)'
-            print(f'{r.episode:>5} {"eval" if r.eval else "train":<5} {r.laps:>6.3f} '
+            print(f'{r.episode:>5} {"eval" if r.evaluation else "train":<5} {r.laps:>6.3f} '
                   f'{r.distance_m:>8.1f} {r.avg_speed_kmh:>6.2f} {r.collisions:>4} '
                   f'{r.collisions_per_km:>8.2f} {r.episode_return:>8.2f} {r.steps:>6}  '
                   f'{r.termination.value}{note}')
@@ -145,7 +145,7 @@ def _write_outputs(analyses, out, args) -> None:
     if not chosen:
         chosen = []
         for evaluation in (False, True):
-            last = [a.record.episode for a in analyses if a.record.eval == evaluation]
+            last = [a.record.episode for a in analyses if a.record.evaluation == evaluation]
             chosen += last[-1:]
     missing = [n for n in chosen if n not in by_index]
     if missing:

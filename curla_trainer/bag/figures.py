@@ -22,7 +22,7 @@ def _series(analysis: EpisodeAnalysis, name: str, source: str = 'status') -> np.
 
 def _title(analysis: EpisodeAnalysis) -> str:
     r = analysis.record
-    kind = 'evaluation' if r.eval else 'training'
+    kind = 'evaluation' if r.evaluation else 'training'
     return (f'episode {r.episode} ({kind}): {r.laps:.2f} laps, {r.avg_speed_kmh:.1f} km/h, '
             f'{r.collisions} collisions, return {r.episode_return:.1f}, '
             f'{r.termination.value}')

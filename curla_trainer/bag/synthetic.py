@@ -108,7 +108,7 @@ def synthetic_run(rules=None, image_shape=(8, 16)):
         laps = 0.0
         killed = index == 3
         context = dict(episode=index, train_episode=train_done, agent='curla',
-                       stage=1 + (index >= 2), eval=p['eval'], seed=100 + index,
+                       stage=1 + (index >= 2), evaluation=p['eval'], seed=100 + index,
                        traffic=0 if index < 2 else 5, start_s=50.0 * index)
         for k in range(len(p['speed'])):
             laps = laps + p['dlaps'] if k else 0.0

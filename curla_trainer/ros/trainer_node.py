@@ -1,6 +1,6 @@
 """The trainer node: runs the curriculum over the graph and records the run's bag.
 
-Per episode: set the sim's episode parameters (seed, traffic, start point, eval) and the
+Per episode: set the sim's episode parameters (seed, traffic, start point, evaluation) and the
 agent's mode, ask the sim to reset, then answer every status with that state's reward
 and done (TrainerCore does the math). On the last state it writes the record, publishes
 the summary, checkpoints when due and starts the next episode. A steady-clock watchdog
@@ -200,8 +200,8 @@ class TrainerNode(Node):
         self._plan = plan
         sim = [Parameter('seed', value=int(plan.seed)), Parameter('traffic', value=plan.traffic),
                Parameter('start_s', value=float(plan.start_s)),
-               Parameter('eval', value=bool(plan.eval))]
-        mode = [Parameter('mode', value='eval' if plan.eval else 'train'),
+               Parameter('evaluation', value=bool(plan.evaluation))]
+        mode = [Parameter('mode', value='eval' if plan.evaluation else 'train'),
                 Parameter('eval_action', value=plan.eval_action or '')]
         self._pending = 2
         for client, params in ((self._sim_params, sim), (self._agent_params, mode)):
@@ -219,7 +219,7 @@ class TrainerNode(Node):
     def _begin_episode(self) -> None:
         self.core.begin(self._plan)
         if self.recorder is not None:
-            self.recorder.start_episode(self._plan.eval)
+            self.recorder.start_episode(self._plan.evaluation)
         self._request_reset()
 
     def _request_reset(self) -> None:
