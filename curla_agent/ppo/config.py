@@ -1,6 +1,5 @@
 """PPO hyperparameters: the paper's Table 2 values as defaults."""
 
-import math
 from dataclasses import dataclass
 from enum import Enum
 
@@ -126,8 +125,3 @@ class PPOConfig:
     def action_dim(self) -> int:
         """Number of action components."""
         return len(self.action_low)
-
-    @property
-    def n_minibatches(self) -> int:
-        """Minibatches per epoch over a full rollout (the last one may be smaller)."""
-        return math.ceil(self.horizon / self.batch_size)

@@ -104,11 +104,6 @@ def values_of(msg: JointState, names: Sequence[str] | None = None) -> dict[str, 
     return values
 
 
-def all_finite(values: Mapping[str, float]) -> bool:
-    """True when every value is a finite float (no NaN, no inf)."""
-    return all(math.isfinite(v) for v in values.values())
-
-
 def seconds_problem(name: str, value) -> str | None:
     """Why `value` is not a duration parameter (a finite number of seconds > 0), or None."""
     if isinstance(value, bool) or not isinstance(value, int | float):

@@ -196,10 +196,6 @@ class BagWriter:
         )
         self._topics[name] = _Topic(name, type_name, qos, digest, channel_id)
 
-    def has_topic(self, name: str) -> bool:
-        """True once `add_topic(name, ...)` was called."""
-        return name in self._topics
-
     def write(self, topic: str, data: bytes, log_time_ns: int,
               publish_time_ns: int | None = None) -> None:
         """Append one serialized (CDR) message of a registered topic, unchanged."""
