@@ -87,7 +87,7 @@ def main() -> int:
                      else max(1.0, args.minutes / 10))
 
     from curla_trainer import launch
-    from curla_trainer.ros.graph_bench import status_probe
+    from curla_trainer.ros.bench import status_probe
 
     with tempfile.TemporaryDirectory() as tmp, launch.private_domain() as (domain, _):
         tmp = Path(tmp)

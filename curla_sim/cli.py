@@ -39,7 +39,7 @@ def register(subparsers) -> None:
 
 def _bench(args) -> int:
     if args.ros:
-        from curla_sim.ros.bench_controller import bench_ros
+        from curla_sim.ros.bench import bench_ros
 
         result = bench_ros(args.steps, args.traffic, args.track)
         target = 'ros_steps_per_s / inprocess_steps_per_s'

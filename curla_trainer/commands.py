@@ -327,7 +327,7 @@ def _register_graph(subparsers) -> None:
 
 def _graph_bench(args) -> int:
     from curla_sim.report import print_result
-    from curla_trainer.ros.graph_bench import bench_graph
+    from curla_trainer.ros.bench import bench_graph
 
     result = bench_graph(args.steps, args.track, args.traffic, weights=args.weights,
                          pin=not args.no_pin, train=args.train)

@@ -4,7 +4,8 @@ import torch
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
 
-from curla_agent.ros.encoder_node import EncoderNode, bench_encode
+from curla_agent.ros.bench import bench_encode
+from curla_agent.ros.encoder_node import EncoderNode
 from curla_agent.ros.latent_msgs import latent_from_msg
 from curla_agent.vae import weights_io
 from curla_agent.vae.config import VAEConfig

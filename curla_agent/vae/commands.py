@@ -195,7 +195,7 @@ def _eval(args) -> int:
 def _bench(args) -> int:
     import os
 
-    from curla_agent.ros.encoder_node import bench_encode
+    from curla_agent.ros.bench import bench_encode
     from curla_agent.vae.encoder import load_encoder
 
     cpus = len(os.sched_getaffinity(0))
