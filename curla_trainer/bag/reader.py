@@ -7,6 +7,7 @@ that fails its CRC or does not decompress, unreadable metadata.yaml) raises `Bag
 with a message naming the file and the problem.
 """
 
+import dataclasses
 import struct
 import warnings
 from collections.abc import Iterable, Iterator
@@ -61,6 +62,11 @@ class BagMessage(NamedTuple):
     publish_time_ns: int
     """Header stamp (sim time) where the message has one, else the receive time."""
     data: bytes
+
+
+def _bag_message(record: Message, channel: Channel, schema: Schema | None) -> BagMessage:
+    return BagMessage(channel.topic, schema.name if schema else '', record.log_time,
+                      record.publish_time, record.data)
 
 
 def _load_metadata(path: Path) -> dict:
@@ -144,21 +150,19 @@ class BagReader:
         return out
 
     def _topics_from_channels(self) -> dict[str, TopicInfo]:
+        topics: dict[str, TopicInfo] = {}
+
+        def on_channel(channel: Channel, schema: Schema | None) -> None:
+            profiles = yaml.safe_load(channel.metadata.get('offered_qos_profiles', '')) or []
+            topics[channel.topic] = TopicInfo(
+                channel.topic, schema.name if schema else '', 0,
+                tuple(QosSpec.from_metadata(q) for q in profiles))
+
         counts: dict[str, int] = {}
-        types: dict[str, str] = {}
-        qos: dict[str, tuple] = {}
-        schemas: dict[int, str] = {}
-        for record in self._records():
-            if isinstance(record, Schema):
-                schemas[record.id] = record.name
-            elif isinstance(record, Channel):
-                types[record.topic] = schemas.get(record.schema_id, '')
-                profiles = yaml.safe_load(record.metadata.get('offered_qos_profiles', '')) or []
-                qos[record.topic] = tuple(QosSpec.from_metadata(q) for q in profiles)
-                counts.setdefault(record.topic, 0)
-        for msg in self.messages():
-            counts[msg.topic] += 1
-        return {t: TopicInfo(t, types[t], counts[t], qos[t]) for t in counts}
+        for _record, channel, _schema in self._message_records(on_channel=on_channel):
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        return {t: dataclasses.replace(info, count=counts.get(t, 0))
+                for t, info in topics.items()}
 
     def _records(self) -> Iterator:
         for file in self.files:
@@ -199,21 +203,32 @@ class BagReader:
             self.warnings.append(text)
             warnings.warn(text, BagTruncatedWarning, stacklevel=3)
 
-    def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
-        """Every message in file order (= receive order), optionally of some topics only."""
+    def _message_records(self, topics: Iterable[str] | None = None, on_channel=None
+                         ) -> Iterator[tuple[Message, Channel, Schema | None]]:
+        """Each Message record (of `topics`) with its Channel and Schema, in file order.
+
+        The one place schemas and channels are tracked; `on_channel(channel, schema)` sees
+        every channel as it is declared, with or without messages.
+        """
         wanted = set(topics) if topics is not None else None
-        schemas: dict[int, str] = {}
-        channels: dict[int, tuple[str, str]] = {}
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, Channel] = {}
         for record in self._records():
             if isinstance(record, Message):
-                topic, type_name = channels[record.channel_id]
-                if wanted is None or topic in wanted:
-                    yield BagMessage(topic, type_name, record.log_time, record.publish_time,
-                                     record.data)
+                channel = channels[record.channel_id]
+                if wanted is None or channel.topic in wanted:
+                    yield record, channel, schemas.get(channel.schema_id)
             elif isinstance(record, Schema):
-                schemas[record.id] = record.name
+                schemas[record.id] = record
             elif isinstance(record, Channel):
-                channels[record.id] = (record.topic, schemas.get(record.schema_id, ''))
+                channels[record.id] = record
+                if on_channel is not None:
+                    on_channel(record, schemas.get(record.schema_id))
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
+        """Every message in file order (= receive order), optionally of some topics only."""
+        for record, channel, schema in self._message_records(topics):
+            yield _bag_message(record, channel, schema)
 
     def scan(self, decode: Iterable[str] | None = None,
              topics: Iterable[str] | None = None,
@@ -228,44 +243,31 @@ class BagReader:
 
         factory = DecoderFactory()
         decode = set(decode or ())
-        wanted = set(topics) if topics is not None else None
-        schemas: dict[int, Schema] = {}
-        channels: dict[int, Channel] = {}
         decoders: dict[int, object] = {}
-        for record in self._records():
-            if isinstance(record, Message):
-                channel = channels[record.channel_id]
-                if wanted is not None and channel.topic not in wanted:
-                    continue
-                schema = schemas.get(channel.schema_id)
-                msg = BagMessage(channel.topic, schema.name if schema else '',
-                                 record.log_time, record.publish_time, record.data)
-                if keep is not None and not keep(msg):
-                    continue
-                if channel.topic not in decode:
-                    yield msg, None
-                    continue
-                decoder = decoders.get(record.channel_id)
+        for record, channel, schema in self._message_records(topics):
+            msg = _bag_message(record, channel, schema)
+            if keep is not None and not keep(msg):
+                continue
+            if channel.topic not in decode:
+                yield msg, None
+                continue
+            decoder = decoders.get(record.channel_id)
+            if decoder is None:
+                decoder = factory.decoder_for(channel.message_encoding, schema)
                 if decoder is None:
-                    decoder = factory.decoder_for(channel.message_encoding, schema)
-                    if decoder is None:
-                        raise BagError(
-                            f'{self.path}: topic {channel.topic} is not cdr + ros2msg '
-                            f'({channel.message_encoding!r}); it cannot be decoded'
-                        )
-                    decoders[record.channel_id] = decoder
-                try:
-                    obj = decoder(record.data)
-                except (McapError, struct.error, ValueError, IndexError) as exc:
                     raise BagError(
-                        f'{self.path}: a {msg.type_name} message on {msg.topic} does not '
-                        f'decode with its schema: {exc}'
-                    ) from None
-                yield msg, obj
-            elif isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Channel):
-                channels[record.id] = record
+                        f'{self.path}: topic {channel.topic} is not cdr + ros2msg '
+                        f'({channel.message_encoding!r}); it cannot be decoded'
+                    )
+                decoders[record.channel_id] = decoder
+            try:
+                obj = decoder(record.data)
+            except (McapError, struct.error, ValueError, IndexError) as exc:
+                raise BagError(
+                    f'{self.path}: a {msg.type_name} message on {msg.topic} does not '
+                    f'decode with its schema: {exc}'
+                ) from None
+            yield msg, obj
 
     def decoded(self, topics: Iterable[str]) -> Iterator[tuple[BagMessage, object]]:
         """Messages of `topics` with their decoded content."""
