@@ -157,9 +157,10 @@ def test_rear_ending_a_stopped_car_reports_its_impulse_and_id(world):
     assert hit is not None
     res, v_before = hit
     assert res.status.collision_other == world.cars[0]
-    # The impulse is physical: about the ego's momentum change in that step.
+    # The impulse is physical: the ego's momentum change in that step. The rest of that
+    # change is the step's drive force and drag, tens of N over 0.05 s against ~9000 N s.
     dp = world.config.vehicle.mass * abs(v_before - res.status.speed_mps)
-    assert res.status.collision_intensity == pytest.approx(dp, rel=0.35)
+    assert res.status.collision_intensity == pytest.approx(dp, rel=0.005)
 
 
 def test_env_passes_the_gymnasium_checker():
