@@ -16,7 +16,8 @@ def register(subparsers) -> None:
     bench.add_argument('--acts', type=int, default=2000, help='act calls timed (median)')
     bench.add_argument('--two-threads', action='store_true',
                        help='also time the update with 2 torch threads (only on an idle box:'
-                            ' with other jobs running OpenMP contention makes it 10-50x slower)')
+                            ' with other jobs running OpenMP contention slows it many times;'
+                            ' bench/README.md)')
     bench.set_defaults(handler=_bench)
     export = sub.add_parser(
         'export', help="write a run's policy as a small float16 file (for --agent pretrained)",

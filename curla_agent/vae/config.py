@@ -52,7 +52,7 @@ class VAEConfig:
     seed: int = 0
     """Seed of initialisation, shuffling and the reparameterisation noise (not in paper)."""
     num_threads: int = 2
-    """Torch CPU threads for training: 2 on a 2-core box, never more (3-10x slower there)."""
+    """Torch CPU threads for training: 2 on a 2-core box, never more (docs/vae.md)."""
 
     def __post_init__(self):
         coerce_fields(self)

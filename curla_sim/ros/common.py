@@ -26,11 +26,10 @@ LOCKSTEP_QOS = QoSProfile(
 
 # What the nodes' readers of those topics keep: a lockstep topic never has more than one
 # real message in flight, but a foreign publisher can flood it. A reader's history is
-# shared by every writer, so with 10 a flood of ~100 Hz pushed a real message out while
-# its node was busy (a PPO update) or descheduled for 0.1 s, and the loop stalled; with 100,
-# a 300 Hz flood still stalled a run once on a 2-core box loaded to 9 steps/s. 1000 rides
-# out about 3 s of that (only a flood fills it: a real topic has one message in flight).
-# Depth is not part of QoS matching: writers keep LOCKSTEP_QOS.
+# shared by every writer, so a shallow one lets a flood push a real message out while its
+# node is busy (a PPO update) or descheduled, and the loop stalls; 10 and 100 both did
+# (docs/robustness.md has the floods and loads). Only a flood fills a deep one, so it costs
+# nothing otherwise. Depth is not part of QoS matching: writers keep LOCKSTEP_QOS.
 INPUT_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
@@ -128,9 +127,10 @@ def exit_logger(node):
 def make_executor():
     """The executor every CuRLA node spins: SingleThreadedExecutor by default.
 
-    Never MultiThreadedExecutor (100x slower on chained callbacks). EventsExecutor is
-    faster on topics, but on this rclpy build a service it serves never answers (seen
-    with std_srvs/Trigger and the parameter services), and our nodes serve both.
+    Never MultiThreadedExecutor (far slower on chained callbacks: README, "Executors").
+    EventsExecutor is faster on topics, but on this rclpy build a service it serves never
+    answers (seen with std_srvs/Trigger and the parameter services), and our nodes serve
+    both.
     CURLA_EXECUTOR=events selects it anyway, for experiments on topic-only nodes.
     """
     import os

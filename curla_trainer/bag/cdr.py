@@ -60,9 +60,9 @@ def episode_summary(text) -> tuple[int, dict] | None:
 def joint_state_values(data: bytes) -> tuple[int, dict[str, float]]:
     """(stamp ns, name -> position) of a serialized sensor_msgs/JointState.
 
-    A direct CDR read, 5-10x faster than a schema-driven decoder: the analysis of a long
-    run reads two of these per step. Alignment is relative to the end of the 4-byte
-    encapsulation header, as XCDR1 specifies.
+    A direct CDR read, several times faster than a schema-driven decoder (docs/bag.md,
+    "Measured"): the analysis of a long run reads two of these per step. Alignment is
+    relative to the end of the 4-byte encapsulation header, as XCDR1 specifies.
     """
     endian = '<' if data[1] & 1 else '>'
     u32 = struct.Struct(endian + 'I')

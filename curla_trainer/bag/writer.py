@@ -102,7 +102,7 @@ class BagWriter:
     directory: Path
     """The bag directory to create (must not exist, or be empty)."""
     compression: Compression = Compression.ZSTD
-    """Chunk compression (zstd: rendered frames compress about 30x; docs/bag.md)."""
+    """Chunk compression (zstd: rendered frames compress well, docs/bag.md "Measured")."""
     chunk_size: int = 1024 * 1024
     """Uncompressed bytes per chunk; a killed run loses at most the chunk in progress."""
     flush_every_s: float = 5.0
