@@ -26,6 +26,7 @@ from std_srvs.srv import Trigger
 
 from curla_agent.errors import CurlaAgentError
 from curla_agent.online import (
+    EVAL_ACTIONS,
     PPO_PARAMS,
     AgentMode,
     OnlineAgent,
@@ -258,10 +259,10 @@ class AgentNode(Node):
                 except CurlaAgentError as exc:
                     return SetParametersResult(successful=False, reason=str(exc))
             elif param.name == 'eval_action':
-                if param.value not in ('', 'expected', 'mean'):
-                    return SetParametersResult(
-                        successful=False, reason=f"eval_action must be '', 'expected' or "
-                                                 f"'mean', got {param.value!r}")
+                if param.value not in ('', *EVAL_ACTIONS):
+                    valid = ', '.join(repr(a) for a in ('', *EVAL_ACTIONS))
+                    return SetParametersResult(successful=False, reason=(
+                        f'eval_action must be one of {valid}, got {param.value!r}'))
                 eval_action = param.value
                 mode = mode or self.agent.mode
             elif param.name in FIXED_PARAMS:
