@@ -3,9 +3,11 @@ import pytest
 import torch
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image, JointState
+from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from curla_agent.ros.agent_node import AgentNode
+from curla_agent.ros.latent_msgs import latent_msg
 from curla_sim.ros import topics
 from curla_sim.ros.common import (
     LOCKSTEP_QOS,
@@ -43,11 +45,8 @@ def graph(ros, tmp_path):
 
 def send(pubs, ns, step, reward, done=0.0, latent=None, reward_step=None):
     stamp = stamp_from_ns(ns)
-    img = Image()
-    img.header.stamp = stamp
-    img.height, img.width, img.encoding, img.step = 1, Z, '32FC1', 4 * Z
     lat = np.full(Z, 0.1, np.float32) if latent is None else latent
-    img.data = lat.astype(np.float32).tobytes()
+    img = latent_msg(lat, Header(stamp=stamp))
     status = {f: 0.0 for f in topics.STATUS_FIELDS}
     status.update(step=float(step), speed_mps=5.0)
     # reward first: the join must not depend on arrival order
@@ -96,11 +95,7 @@ def test_bad_input_is_dropped_and_the_real_parts_complete_the_step(graph):
     # Malformed parts stamped like step 1: none may complete the step or replace a real part.
     stamp = stamp_from_ns(20)
     for latent in (np.full(Z, np.nan, np.float32), np.zeros(Z - 1, np.float32)):
-        img = Image()
-        img.header.stamp = stamp
-        img.height, img.width, img.encoding, img.step = 1, latent.size, '32FC1', 4 * latent.size
-        img.data = latent.tobytes()
-        pubs['latent'].publish(img)
+        pubs['latent'].publish(latent_msg(latent, Header(stamp=stamp)))
     no_speed = {f: 0.0 for f in topics.STATUS_FIELDS if f != 'speed_mps'}
     pubs['status'].publish(named_values(stamp, no_speed))
     pubs['reward'].publish(named_values(stamp, dict(reward=float('nan'), done=0.0,
@@ -159,10 +154,7 @@ def test_missing_reward_times_out_and_acts(graph):
     send(pubs, 10, 0, reward=0.0)
     assert ros.spin_until(lambda: len(got['control']) == 1)
     stamp = stamp_from_ns(20)
-    img = Image()
-    img.header.stamp = stamp
-    img.height, img.width, img.encoding, img.step = 1, Z, '32FC1', 4 * Z
-    img.data = np.zeros(Z, np.float32).tobytes()
+    img = latent_msg(np.zeros(Z, np.float32), Header(stamp=stamp))
     status = {f: 0.0 for f in topics.STATUS_FIELDS}
     status['step'] = 1.0
     pubs['status'].publish(named_values(stamp, status))

@@ -13,6 +13,7 @@ from curla_sim.ros.common import (
     stamp_from_ns,
     values_of,
 )
+from curla_sim.ros.convert import control_msg
 
 pytestmark = pytest.mark.node
 
@@ -52,7 +53,7 @@ def test_reset_then_control_in_image_out_with_the_step_stamp(graph):
     assert ns_from_stamp(status.header.stamp) == t0
     assert (img.height, img.width, img.encoding) == (80, 160, 'rgb8')
     assert list(status.name) == list(topics.STATUS_FIELDS)
-    control.publish(named_values(img.header.stamp, {'steer': 0.0, 'throttle': 1.0}))
+    control.publish(control_msg(img.header.stamp, (0.0, 1.0)))
     assert spin_until(lambda: len(got['image']) == 2 and len(got['status']) == 2)
     assert ns_from_stamp(got['image'][-1].header.stamp) == t0 + 50_000_000
     step = values_of(got['status'][-1])['step']
@@ -61,7 +62,7 @@ def test_reset_then_control_in_image_out_with_the_step_stamp(graph):
 
 def test_stale_and_bad_controls_are_dropped_and_counted(graph):
     sim, got, control, reset, spin_until = graph
-    control.publish(named_values(stamp_from_ns(0), {'steer': 0.0, 'throttle': 1.0}))
+    control.publish(control_msg(stamp_from_ns(0), (0.0, 1.0)))
     assert spin_until(lambda: sim.drops.counts.get('control before reset') == 1)
     reset()
     assert spin_until(lambda: got['image'])
@@ -71,24 +72,24 @@ def test_stale_and_bad_controls_are_dropped_and_counted(graph):
            {'steer': 0.0, 'throttle': 7.0}, {'steer': 0.0, 'throttle': float('inf')}]
     for values in bad:
         control.publish(named_values(stamp_from_ns(t0), values))
-    uneven = named_values(stamp_from_ns(t0), {'steer': 0.0, 'throttle': 1.0})
+    uneven = control_msg(stamp_from_ns(t0), (0.0, 1.0))
     uneven.position = [0.0]
     control.publish(uneven)
-    control.publish(named_values(stamp_from_ns(t0 + 1), {'steer': 0.0, 'throttle': 1.0}))
-    control.publish(named_values(stamp_from_ns(t0 - 1), {'steer': 0.0, 'throttle': 1.0}))
+    control.publish(control_msg(stamp_from_ns(t0 + 1), (0.0, 1.0)))
+    control.publish(control_msg(stamp_from_ns(t0 - 1), (0.0, 1.0)))
     assert spin_until(lambda: sim.dropped_controls == 8)
     assert sim.drops.counts == {
         'control before reset': 1, 'control missing fields': 1, 'control not finite': 2,
         'control out of range': 1, 'control malformed': 1, 'control future stamp': 1,
         'control stale stamp': 1}
     assert len(got['image']) == 1  # none stepped the world
-    control_msg = named_values(stamp_from_ns(t0), {'steer': -0.25, 'throttle': 1.0})
-    control.publish(control_msg)
+    answer = control_msg(stamp_from_ns(t0), (-0.25, 1.0))
+    control.publish(answer)
     assert spin_until(lambda: len(got['image']) == 2 and len(got['status']) == 2)
     st = values_of(got['status'][-1])
     assert st['throttle'] == 1.0 and st['step'] == 1.0
     before = len(got['image'])
-    control.publish(control_msg)  # the same control again: it was answered already
+    control.publish(answer)  # the same control again: it was answered already
     assert spin_until(lambda: sim.drops.counts.get('control duplicate') == 1)
     assert len(got['image']) == before
     assert sim.drops.summary().startswith('dropped: control not finite 2, ')
@@ -123,7 +124,7 @@ def test_free_run_steps_on_its_timer_with_the_latest_control(graph):
     result = sim.set_parameters([Parameter('rate_factor', value=10.0),
                                  Parameter('mode', value='free_run')])
     assert all(r.successful for r in result)
-    control.publish(named_values(stamp_from_ns(0), {'steer': 0.0, 'throttle': 1.0}))
+    control.publish(control_msg(stamp_from_ns(0), (0.0, 1.0)))
     # No control answers any step, yet the timer keeps stepping, 50 ms of sim time apiece.
     assert spin_until(lambda: len(got['status']) >= 12)
     stamps = [ns_from_stamp(m.header.stamp) for m in got['status']]

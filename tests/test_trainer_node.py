@@ -8,7 +8,8 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from curla_sim.ros import topics
-from curla_sim.ros.common import LATCHED_QOS, LOCKSTEP_QOS, named_values, ns_from_stamp, values_of
+from curla_sim.ros.common import LATCHED_QOS, LOCKSTEP_QOS, ns_from_stamp, values_of
+from curla_sim.ros.convert import control_msg
 
 pytestmark = pytest.mark.node
 
@@ -33,7 +34,7 @@ def _run(ros, tmp_path, drop_first=False):
         rewards.append(msg)
         modes.append(agent.get_parameter('mode').value)
         if values_of(msg)['done'] < 0.5:
-            control.publish(named_values(msg.header.stamp, {'steer': 0.0, 'throttle': 1.0}))
+            control.publish(control_msg(msg.header.stamp, (0.0, 1.0)))
 
     def on_save(request, response):
         saves.append(time.monotonic())
