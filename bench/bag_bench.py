@@ -16,7 +16,7 @@ from curla_sim.ros import topics
 from curla_trainer.bag import BagWriter
 from curla_trainer.bag.analyze import analyze_bag
 from curla_trainer.bag.info import bag_info
-from curla_trainer.bag.synthetic import clock, encode, image, joint_state
+from curla_trainer.bag.synthetic import clock, image, joint_state, latent
 
 
 def main():
@@ -39,12 +39,9 @@ def main():
         status.update(step=step, episode=ep, speed_kmh=40.0 + k % 7, laps=step * 0.001)
         reward = {'reward': 0.5, 'done': float(step == args.episode_steps - 1),
                   'episode': ep, 'step': step}
-        latent = encode(latent_type, {
-            'header': {'stamp': {'sec': ns // 10**9, 'nanosec': ns % 10**9}, 'frame_id': ''},
-            'height': 1, 'width': 64, 'encoding': '32FC1', 'is_bigendian': 0, 'step': 256,
-            'data': rng.normal(size=64).astype(np.float32).tobytes()})
+        latent_bytes = latent(ns, rng.normal(size=64).astype(np.float32))
         pre.append((ns, [(topics.CLOCK, clock(ns)), (topics.IMAGE, image(ns, frames[k % 16])),
-                         (topics.STATUS, joint_state(ns, status)), (topics.LATENT, latent),
+                         (topics.STATUS, joint_state(ns, status)), (topics.LATENT, latent_bytes),
                          (topics.REWARD, joint_state(ns, reward))]))
     raw_bytes = sum(len(d) for _, msgs in pre for _, d in msgs)
     with tempfile.TemporaryDirectory() as tmp:

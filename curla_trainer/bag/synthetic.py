@@ -56,6 +56,15 @@ def image(ns, pixels):
     })
 
 
+def latent(ns, values):
+    """A serialized 32FC1 latent Image (1 x z, the layout of curla_agent.ros.latent_msgs)."""
+    data = np.ascontiguousarray(values, '<f4')
+    return encode('sensor_msgs/msg/Image', {
+        'header': {'stamp': _stamp(ns), 'frame_id': ''}, 'height': 1, 'width': data.size,
+        'encoding': '32FC1', 'is_bigendian': 0, 'step': 4 * data.size, 'data': data.tobytes(),
+    })
+
+
 def clock(ns):
     """A serialized rosgraph_msgs/Clock at `ns`."""
     return encode('rosgraph_msgs/msg/Clock', {'clock': _stamp(ns)})
