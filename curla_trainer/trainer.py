@@ -22,6 +22,8 @@ from curla_trainer.curriculum import (
     CurriculumConfig,
     EpisodePlan,
     EvalSchedule,
+    StartPolicy,
+    SwitchMode,
     parse_eval_actions,
 )
 from curla_trainer.episode import (
@@ -89,9 +91,9 @@ class TrainerParams:
     """Traffic cars in a traffic stage."""
     seed: int = _CUR.base_seed
     """Seed of training episode 0 (CurriculumConfig.base_seed)."""
-    switch_mode: str = _CUR.switch_mode.value
+    switch_mode: SwitchMode = _CUR.switch_mode
     """fixed (the paper) or gated (beyond the paper)."""
-    start_policy: str = _CUR.start_policy.value
+    start_policy: StartPolicy = _CUR.start_policy
     """checkpoint (the reference: the last 50 m reached) or lap_start."""
     gate_laps: float = _CUR.gate_laps
     """Gated switch: mean evaluation laps that trigger it."""
