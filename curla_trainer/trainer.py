@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
-from curla_sim.configtools import field_defaults
+from curla_sim.configtools import coerce_fields, field_defaults, section_config
 from curla_sim.files import atomic_write_text
 from curla_sim.track import DEFAULT_TRACK
 from curla_trainer.curriculum import (
@@ -118,13 +118,16 @@ class TrainerParams:
     eval_actions: tuple[str, ...] = _CUR.eval_actions
     """Evaluation actions, one pass each per round: expected and/or mean."""
 
+    def __post_init__(self):
+        coerce_fields(self)
+
 
 TRAINER_PARAMS = field_defaults(TrainerParams)
 """The trainer's run parameters and their defaults, as a mapping (launch, `trainer_config`)."""
 
 
 def trainer_config(p: dict, switches_eval_action: bool = False) -> TrainerConfig:
-    """The TrainerConfig of a `TRAINER_PARAMS`-shaped mapping (missing keys: defaults).
+    """The TrainerConfig of a trainer parameter section (TrainerParams; missing: defaults).
 
     `switches_eval_action`: the caller's loop hands each evaluation plan's `eval_action` to
     the agent (the in-process loop does). Without it more than one evaluation action is
@@ -132,8 +135,8 @@ def trainer_config(p: dict, switches_eval_action: bool = False) -> TrainerConfig
     the trainer node does not switch it per episode yet, so a second pass would run with
     the first pass's action under the other's name.
     """
-    p = {**TRAINER_PARAMS, **p}
-    actions = parse_eval_actions(p['eval_actions'])
+    t = section_config(TrainerParams, p)
+    actions = parse_eval_actions(t.eval_actions)
     if len(actions) > 1 and not switches_eval_action:
         raise ConfigError(
             f'eval_actions {list(actions)}: this loop cannot switch the evaluation action '
@@ -141,20 +144,20 @@ def trainer_config(p: dict, switches_eval_action: bool = False) -> TrainerConfig
             'evaluate with one action, or train in-process (curla train --in-process, '
             'curla study run)')
     curriculum = CurriculumConfig(
-        train_episodes=p['train_episodes'], switch_episode=p['switch_episode'],
-        eval_every=p['eval_every'], eval_episodes=p['eval_episodes'], traffic=p['traffic'],
-        base_seed=p['seed'], switch_mode=p['switch_mode'], start_policy=p['start_policy'],
-        gate_laps=p['gate_laps'], total_steps=p['total_steps'], switch_step=p['switch_step'],
-        switch_fraction=float(p['switch_fraction']), eval_every_steps=p['eval_every_steps'],
+        train_episodes=t.train_episodes, switch_episode=t.switch_episode,
+        eval_every=t.eval_every, eval_episodes=t.eval_episodes, traffic=t.traffic,
+        base_seed=t.seed, switch_mode=t.switch_mode, start_policy=t.start_policy,
+        gate_laps=t.gate_laps, total_steps=t.total_steps, switch_step=t.switch_step,
+        switch_fraction=float(t.switch_fraction), eval_every_steps=t.eval_every_steps,
         eval_actions=actions,
     )
-    reward = (RewardConfig.from_dict(json.loads(p['reward_json'])) if p['reward_json']
+    reward = (RewardConfig.from_dict(json.loads(t.reward_json)) if t.reward_json
               else RewardConfig())
     return TrainerConfig(
-        agent=p['agent'], curriculum=curriculum, reward=reward,
-        rules=EpisodeRules(max_steps=p['max_episode_steps'],
-                           laps_to_finish=float(p['laps'])),
-        checkpoint_every=p['checkpoint_every'], track=p['track'],
+        agent=t.agent, curriculum=curriculum, reward=reward,
+        rules=EpisodeRules(max_steps=t.max_episode_steps,
+                           laps_to_finish=float(t.laps)),
+        checkpoint_every=t.checkpoint_every, track=t.track,
     )
 
 
@@ -178,13 +181,13 @@ def evaluation_schedule(p: dict, track_length_m: float) -> EvalSchedule | None:
     They carry the one action of `eval_actions` (what `evaluate.eval_params` sets the
     agent to act with).
     """
-    p = {**TRAINER_PARAMS, **p}
-    if not p['evaluate_episodes']:
+    t = section_config(TrainerParams, p)
+    if not t.evaluate_episodes:
         return None
-    actions = parse_eval_actions(p['eval_actions'])
+    actions = parse_eval_actions(t.eval_actions)
     if len(actions) != 1:
         raise ConfigError(f'an evaluation runs one action; eval_actions is {list(actions)}')
-    return EvalSchedule(p['agent'], p['evaluate_episodes'], p['traffic'], p['seed'],
+    return EvalSchedule(t.agent, t.evaluate_episodes, t.traffic, t.seed,
                         track_length_m, action=actions[0])
 
 
