@@ -41,6 +41,8 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from curla_sim.track import DEFAULT_TRACK
+
 PLATEAU_M = 385.0
 """The 0.26-lap plateau: the distance to the 60 m curve (issue 15)."""
 PAST_CURVE_M = 500.0
@@ -90,7 +92,7 @@ def build_cores(seed: int, world=None, encoder=None):
     params = load_yaml(DEFAULT_PARAMS)
     sim_p = params['curla_sim']['ros__parameters']
     trainer_p = params['curla_trainer']['ros__parameters']
-    track = trainer_p.get('track', 'highway')
+    track = trainer_p.get('track', DEFAULT_TRACK)
     if encoder is None:
         encoder = load_encoder('segmentation', threads=1)
     if world is None:
@@ -159,7 +161,7 @@ class CoreDrivingEnv(gym.Env):
         from curla_trainer.trainer import StepDecision
 
         latent = self.encoder(res.image)
-        status = res.status_values(self.world.episode, self._plan.eval)
+        status = res.status_values(self.world.episode, self._plan.evaluation)
         decision: StepDecision = self.core.on_step(status, res.sim_time_ns)
         return observation(latent, res.status.measurements(), self.scale), decision
 
@@ -182,7 +184,7 @@ class CoreDrivingEnv(gym.Env):
         self.core.begin(plan)
         self._plan = plan
         res = self.world.reset(EpisodeConfig(seed=plan.seed, traffic=plan.traffic,
-                                             start_s=plan.start_s, eval=plan.eval))
+                                             start_s=plan.start_s, evaluation=plan.evaluation))
         obs, decision = self._observe(res)
         if decision.done:
             raise RuntimeError(f'episode {plan.episode} ended at state 0')
@@ -487,14 +489,15 @@ def train_ours(steps: int, seed: int, overrides: dict, out: Path | None,
     import torch
 
     from curla_agent.online import AgentMode, OnlineAgent, agent_configs
+    from curla_sim.configtools import config_to_dict
     from curla_trainer.inprocess import run_episode
 
     torch.set_num_threads(1)
     ppo, online = agent_configs({'seed': seed})
-    ppo = dataclasses.replace(ppo, **overrides).validate()
+    ppo = dataclasses.replace(ppo, **overrides)
     agent = OnlineAgent(ppo, online, AgentMode.TRAIN)
     world, encoder, core = build_cores(seed)
-    settings = dataclasses.asdict(ppo)
+    settings = config_to_dict(ppo)
     header = {**header, 'settings': {**settings, 'measurement_scale':
                                      list(online.measurement_scale)},
               'ours_overrides': overrides}

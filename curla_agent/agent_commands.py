@@ -1,6 +1,7 @@
 """`curla agent ...` subcommands (registered from curla_agent/cli.py); heavy imports lazy."""
 
 from curla_sim.report import print_result
+from curla_sim.track import DEFAULT_TRACK
 
 
 def register(subparsers) -> None:
@@ -15,7 +16,8 @@ def register(subparsers) -> None:
     bench.add_argument('--acts', type=int, default=2000, help='act calls timed (median)')
     bench.add_argument('--two-threads', action='store_true',
                        help='also time the update with 2 torch threads (only on an idle box:'
-                            ' with other jobs running OpenMP contention makes it 10-50x slower)')
+                            ' with other jobs running OpenMP contention slows it many times;'
+                            ' bench/README.md)')
     bench.set_defaults(handler=_bench)
     export = sub.add_parser(
         'export', help="write a run's policy as a small float16 file (for --agent pretrained)",
@@ -47,7 +49,7 @@ def _export(args) -> int:
     target = encoder.get('target', 'segmentation')
     weights = Path(encoder.get('weights') or shipped_path(target))
     info = {'run': run.name, 'agent': trainer.get('agent', 'curla'),
-            'track': trainer.get('track', 'highway'), 'seed': trainer.get('seed', 0),
+            'track': trainer.get('track', DEFAULT_TRACK), 'seed': trainer.get('seed', 0),
             'encoder_target': target,
             'encoder_sha256': hashlib.sha256(weights.read_bytes()).hexdigest(),
             'note': args.note}
@@ -57,62 +59,9 @@ def _export(args) -> int:
     return 0
 
 
-def _time_updates(learner, obs_dim: int, repeats: int, rng) -> list[float]:
-    import time
-
-    out = []
-    for _ in range(repeats + 1):  # the first update warms up
-        for t in range(learner.config.horizon):
-            obs = rng.standard_normal(obs_dim).astype('float32')
-            act = learner.act(obs)
-            learner.add(obs, act.raw_action, act.log_prob, act.value, 1.0, done=(t == 99))
-        start = time.perf_counter()
-        learner.update(obs)
-        out.append((time.perf_counter() - start) * 1e3)
-    return out[1:]
-
-
 def _bench(args) -> int:
-    import os
-    import platform
-    import statistics
-    import time
+    from curla_agent.bench import bench_ppo
 
-    import numpy as np
-    import torch
-
-    from curla_agent.ppo import PPOConfig, PPOLearner
-
-    config = PPOConfig()
-    rng = np.random.default_rng(0)
-    torch.set_num_threads(1)
-    learner = PPOLearner(config)
-    obs = rng.standard_normal(config.obs_dim).astype(np.float32)
-    for _ in range(100):
-        learner.act(obs)
-    acts = []
-    for _ in range(args.acts):
-        start = time.perf_counter()
-        learner.act(obs)
-        acts.append((time.perf_counter() - start) * 1e3)
-    update_1 = _time_updates(learner, config.obs_dim, args.repeats, rng)
-    update_2 = None
-    if args.two_threads:
-        torch.set_num_threads(2)
-        update_2 = _time_updates(learner, config.obs_dim, args.repeats, rng)
-        torch.set_num_threads(1)
-    result = {
-        'act_ms_p50': round(statistics.median(acts), 4),
-        'act_ms_p90': round(float(np.percentile(acts, 90)), 4),
-        'update_ms': round(statistics.median(update_1), 2),
-        'update_ms_2threads': round(statistics.median(update_2), 2) if update_2 else None,
-        'load_avg_1min': round(os.getloadavg()[0], 2),
-        'targets': {'act_ms': 0.5, 'update_ms': 50.0},
-        'config': {'horizon': config.horizon, 'batch_size': config.batch_size,
-                   'epochs': config.epochs, 'pi_hidden': config.pi_hidden,
-                   'vf_hidden': config.vf_hidden, 'obs_dim': config.obs_dim},
-        'machine': {'cpus': os.cpu_count(), 'processor': platform.processor() or
-                    platform.machine(), 'torch': torch.__version__},
-    }
+    result = bench_ppo(acts=args.acts, repeats=args.repeats, two_threads=args.two_threads)
     print_result(result, args.json)
     return 0

@@ -30,6 +30,8 @@ from curla_agent.errors import CheckpointError, ConfigError
 from curla_agent.ppo.checkpoint import load_checkpoint, save_checkpoint
 from curla_agent.ppo.config import PPOConfig
 from curla_agent.ppo.learner import PPOLearner
+from curla_sim.configtools import coerce_fields, config_from_dict, parse_enum
+from curla_sim.types import V_MAX_KMH
 
 POLICY_FORMAT = 'curla_agent.policy/1'
 """A shipped policy: the acting networks' weights (float16) and the settings they need."""
@@ -41,8 +43,8 @@ _LOG = logging.getLogger('curla_agent.online')
 EVAL_ACTIONS = ('expected', 'mean')
 """Evaluation actions: E[clip(a)] (ours, the default) or clip(mean) (the paper's greedy)."""
 
-# v_max of the speed reward (eq 7-8), 105 km/h, in m/s.
-V_MAX_MPS = 105.0 / 3.6
+V_MAX_MPS = V_MAX_KMH / 3.6
+"""v_max of the speed reward (eqs 7-8) in m/s: the speed measurement's scale."""
 
 
 class AgentMode(enum.Enum):
@@ -50,15 +52,6 @@ class AgentMode(enum.Enum):
 
     TRAIN = 'train'
     EVAL = 'eval'
-
-    @classmethod
-    def from_name(cls, name: str) -> 'AgentMode':
-        """Parse 'train' or 'eval' (any case)."""
-        try:
-            return cls(str(name).strip().lower())
-        except ValueError:
-            valid = ', '.join(repr(m.value) for m in cls)
-            raise ConfigError(f'unknown agent mode {name!r}; valid modes: {valid}') from None
 
 
 @dataclass(frozen=True)
@@ -71,6 +64,9 @@ class OnlineConfig:
     update_at_episode_end: bool = False
     """Also update on every done with a partial rollout, as the reference code does; ours
     updates every full horizon only, across episode boundaries (CleanRL / SB3 style)."""
+
+    def __post_init__(self):
+        coerce_fields(self)
 
 
 # PPOConfig fields that are agent parameters (fixed once the networks are built).
@@ -100,11 +96,14 @@ def agent_configs(p: dict) -> tuple[PPOConfig, OnlineConfig]:
 
 
 class StepOutcome(NamedTuple):
-    """What one step did, beside the returned action (for logs and metrics)."""
+    """What one `OnlineAgent.on_step` did."""
 
     action: np.ndarray | None
+    """The step's action; None on a done step."""
     metrics: dict[str, float] | None
+    """The update's metrics when this step completed a horizon, else None."""
     warning: str | None
+    """Why input was rejected or a transition dropped (also logged), else None."""
 
 
 class _Pending(NamedTuple):
@@ -140,24 +139,22 @@ class OnlineAgent:
         self._pending: _Pending | None = None
         self._last_step: int | None = None
         self._last_action: np.ndarray | None = None
-        self.last = StepOutcome(None, None, None)
         self.policy_info: dict = {}
         """Where a loaded policy came from (a policy file's `info`)."""
 
     # -- the step -------------------------------------------------------------------------
 
     def on_step(self, latent, measurements, reward: float | None, done: bool, step: int,
-                truncated: bool = False) -> np.ndarray | None:
-        """Consume step `step`; return its action, or None on a done step.
+                truncated: bool = False) -> StepOutcome:
+        """Consume step `step`: its action (None on a done step), metrics, warning.
 
-        `self.last` holds this call's StepOutcome (metrics when an update ran, a warning
-        when input was rejected); warnings are also logged.
+        Warnings are also logged.
         """
-        self.last = self._step(latent, measurements, reward, bool(done), int(step),
-                               bool(truncated))
-        if self.last.warning:
-            self._warn(self.last.warning)
-        return self.last.action
+        outcome = self._step(latent, measurements, reward, bool(done), int(step),
+                             bool(truncated))
+        if outcome.warning:
+            self._warn(outcome.warning)
+        return outcome
 
     def _step(self, latent, measurements, reward, done, step, truncated) -> StepOutcome:
         obs, obs_problem = self._observation(latent, measurements)
@@ -246,7 +243,7 @@ class OnlineAgent:
         or 'mean' (clip(mean), the paper's greedy action); None or '' = the policy's own
         `eval_expected_action`. It changes nothing a checkpoint or policy file holds.
         """
-        mode = mode if isinstance(mode, AgentMode) else AgentMode.from_name(mode)
+        mode = parse_enum(AgentMode, mode)
         if eval_action not in EVAL_ACTIONS + ('', None):
             valid = ', '.join(repr(a) for a in EVAL_ACTIONS)
             raise ConfigError(f'unknown evaluation action {eval_action!r}; valid: {valid}')
@@ -278,10 +275,8 @@ class OnlineAgent:
         checkpoint is not needed to act and is not loaded.
         """
         state = read_policy(path)
-        ppo = dataclasses.replace(ppo_config_from_dict(state['config']), **ppo_overrides)
-        online = state.get('online') or {}
-        online = OnlineConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                 for k, v in online.items()})
+        ppo = dataclasses.replace(config_from_dict(PPOConfig, state['config']), **ppo_overrides)
+        online = config_from_dict(OnlineConfig, state.get('online') or {})
         agent = cls(ppo, online, mode, warn=warn)
         try:
             agent.learner.model.load_state_dict(
@@ -299,15 +294,6 @@ class OnlineAgent:
         self._pending = None
         self._last_step = None
         self._last_action = None
-
-
-def ppo_config_from_dict(data: dict) -> PPOConfig:
-    """PPOConfig from a checkpoint's config dict (lists back to tuples; unknown keys fail)."""
-    fields = {f.name for f in dataclasses.fields(PPOConfig)}
-    unknown = set(data) - fields
-    if unknown:
-        raise CheckpointError(f'unknown PPO settings {sorted(unknown)} in the file')
-    return PPOConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
 
 
 def read_policy(path: str | os.PathLike) -> dict:

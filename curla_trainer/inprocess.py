@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
+from curla_sim.track import DEFAULT_TRACK
 from curla_sim.types import Control, EpisodeConfig
 from curla_sim.world import World
 from curla_trainer.episode import EpisodeRecord
@@ -27,19 +28,19 @@ def run_episode(world: World, encoder, agent, core: TrainerCore,
     if plan is None:
         return None, 0
     core.begin(plan)
-    if plan.eval:
+    if plan.evaluation:
         agent.set_mode(AgentMode.EVAL, eval_action=plan.eval_action or None)
     else:
         agent.set_mode(AgentMode.TRAIN)
     res = world.reset(EpisodeConfig(seed=plan.seed, traffic=plan.traffic,
-                                    start_s=plan.start_s, eval=plan.eval))
+                                    start_s=plan.start_s, evaluation=plan.evaluation))
     states = 0
     while True:
         latent = encoder(res.image)
-        status = res.status_values(world.episode, plan.eval)
+        status = res.status_values(world.episode, plan.evaluation)
         decision = core.on_step(status, res.sim_time_ns)
         action = agent.on_step(latent, res.status.measurements(), decision.reward,
-                               decision.done, res.step, truncated=decision.truncated)
+                               decision.done, res.step, truncated=decision.truncated).action
         states += 1
         if decision.done:
             return decision.record, states
@@ -85,7 +86,8 @@ def build_loop(params: dict, run_dir: Path | None = None, resume: bool = False,
     import torch
 
     from curla_agent.online import AgentMode, OnlineAgent, agent_configs
-    from curla_agent.vae.encoder import load_encoder
+    from curla_agent.vae.encoder import EncoderParams
+    from curla_sim.configtools import section_config
     from curla_sim.world import SimConfig
     from curla_trainer.trainer import evaluation_schedule, trainer_config
 
@@ -94,14 +96,12 @@ def build_loop(params: dict, run_dir: Path | None = None, resume: bool = False,
     sim_p, enc_p, agent_p, trainer_p = (
         params.get(n, {}).get('ros__parameters', {})
         for n in ('curla_sim', 'curla_encoder', 'curla_agent', 'curla_trainer'))
-    encoder = load_encoder(enc_p.get('target', 'segmentation'), enc_p.get('weights') or None,
-                           threads=int(enc_p.get('threads', 1)),
-                           backend=enc_p.get('backend', 'onnxruntime'))
+    encoder = section_config(EncoderParams, enc_p).load()
     if agent is None:
         ppo, online = agent_configs(agent_p)  # it reads its own keys, the node's are ignored
         agent = OnlineAgent(ppo, online, AgentMode.TRAIN)
     config = trainer_config(trainer_p, switches_eval_action=True)  # run_episode does
-    world = World(SimConfig.from_params({**sim_p, 'track': trainer_p.get('track', 'highway')}))
+    world = World(SimConfig.from_params({**sim_p, 'track': trainer_p.get('track', DEFAULT_TRACK)}))
     try:
         if resume:
             core = TrainerCore.resume(config, world.track.length, run_dir)
@@ -182,7 +182,7 @@ def train(params: dict, run_dir: Path, resume: bool = False,
                     break
                 echo(progress_line(record, loop.core.curriculum, states,
                                    time.perf_counter() - t0))
-                if record.eval and best.improves(record):
+                if record.evaluation and best.improves(record):
                     loop.agent.save(best.path.with_suffix('.pt'))
                     best.save(record)
                 if loop.core.checkpoint_due:

@@ -14,12 +14,16 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
+from curla_sim.configtools import coerce_fields, field_defaults, section_config
 from curla_sim.files import atomic_write_text
+from curla_sim.track import DEFAULT_TRACK
 from curla_trainer.curriculum import (
     Curriculum,
     CurriculumConfig,
     EpisodePlan,
     EvalSchedule,
+    StartPolicy,
+    SwitchMode,
     parse_eval_actions,
 )
 from curla_trainer.episode import (
@@ -52,7 +56,7 @@ class TrainerConfig:
     """Save the agent and the trainer state every this many finished episodes."""
     tensorboard: bool = True
     """Write TensorBoard scalars under runs/NAME/tb."""
-    track: str = 'highway'
+    track: str = DEFAULT_TRACK
     """Track the sim drives (recorded in the episode summaries for bag analysis)."""
 
     def __post_init__(self):
@@ -60,23 +64,70 @@ class TrainerConfig:
             raise ConfigError(f'checkpoint_every must be >= 1, got {self.checkpoint_every}')
 
 
-_CUR, _RULES = CurriculumConfig(), EpisodeRules()
-TRAINER_PARAMS = {
-    'agent': 'curla', 'track': 'highway', 'train_episodes': _CUR.train_episodes,
-    'switch_episode': _CUR.switch_episode, 'eval_every': _CUR.eval_every,
-    'eval_episodes': _CUR.eval_episodes, 'traffic': _CUR.traffic, 'seed': _CUR.base_seed,
-    'switch_mode': _CUR.switch_mode.value, 'start_policy': _CUR.start_policy.value,
-    'gate_laps': _CUR.gate_laps, 'total_steps': _CUR.total_steps,
-    'switch_step': _CUR.switch_step, 'switch_fraction': _CUR.switch_fraction,
-    'eval_every_steps': _CUR.eval_every_steps, 'max_episode_steps': _RULES.max_steps,
-    'laps': _RULES.laps_to_finish, 'checkpoint_every': 10, 'reward_json': '',
-    'evaluate_episodes': 0, 'eval_actions': _CUR.eval_actions,
-}
-"""The trainer's run parameters (the `curla_trainer` section of curla.yaml) and defaults."""
+_CUR, _RULES = CurriculumConfig, EpisodeRules
+
+
+@dataclass(frozen=True)
+class TrainerParams:
+    """The trainer's run parameters: the `curla_trainer` section of curla.yaml.
+
+    A flat view of TrainerConfig, whose parts own the defaults and the checks
+    (`trainer_config` builds it).
+    """
+
+    agent: str = TrainerConfig.agent
+    """Curriculum agent: sca, onefold or curla (paper section 3.3)."""
+    track: str = TrainerConfig.track
+    """Track the sim drives (its lap length sets the start points)."""
+    train_episodes: int = _CUR.train_episodes
+    """Training episodes (paper: 3500)."""
+    switch_episode: int = _CUR.switch_episode
+    """Training episode where stage 2 starts (paper: 1500)."""
+    eval_every: int = _CUR.eval_every
+    """Training episodes between evaluation rounds, 0 = none (paper: 10)."""
+    eval_episodes: int = _CUR.eval_episodes
+    """Evaluation episodes per round."""
+    traffic: int = _CUR.traffic
+    """Traffic cars in a traffic stage."""
+    seed: int = _CUR.base_seed
+    """Seed of training episode 0 (CurriculumConfig.base_seed)."""
+    switch_mode: SwitchMode = _CUR.switch_mode
+    """fixed (the paper) or gated (beyond the paper)."""
+    start_policy: StartPolicy = _CUR.start_policy
+    """checkpoint (the reference: the last 50 m reached) or lap_start."""
+    gate_laps: float = _CUR.gate_laps
+    """Gated switch: mean evaluation laps that trigger it."""
+    total_steps: int = _CUR.total_steps
+    """> 0: a budget of environment steps instead of train_episodes."""
+    switch_step: int = _CUR.switch_step
+    """With total_steps: switch here (0 = switch_fraction of the budget)."""
+    switch_fraction: float = _CUR.switch_fraction
+    """With total_steps: the switch as a fraction of the budget (paper: 1500/3500)."""
+    eval_every_steps: int = _CUR.eval_every_steps
+    """> 0: evaluate every this many training steps, not episodes."""
+    max_episode_steps: int = _RULES.max_steps
+    """Step cap of an episode, 0 = none (EpisodeRules.max_steps)."""
+    laps: float = _RULES.laps_to_finish
+    """Laps that end an episode (paper: 3)."""
+    checkpoint_every: int = TrainerConfig.checkpoint_every
+    """Save the agent and the trainer state every this many finished episodes."""
+    reward_json: str = ''
+    """RewardConfig as JSON ('' = the defaults)."""
+    evaluate_episodes: int = 0
+    """> 0: run only this many evaluation episodes (`curla drive`)."""
+    eval_actions: tuple[str, ...] = _CUR.eval_actions
+    """Evaluation actions, one pass each per round: expected and/or mean."""
+
+    def __post_init__(self):
+        coerce_fields(self)
+
+
+TRAINER_PARAMS = field_defaults(TrainerParams)
+"""The trainer's run parameters and their defaults, as a mapping (launch, `trainer_config`)."""
 
 
 def trainer_config(p: dict, switches_eval_action: bool = False) -> TrainerConfig:
-    """The TrainerConfig of a `TRAINER_PARAMS`-shaped mapping (missing keys: defaults).
+    """The TrainerConfig of a trainer parameter section (TrainerParams; missing: defaults).
 
     `switches_eval_action`: the caller's loop hands each evaluation plan's `eval_action` to
     the agent (the in-process loop does). Without it more than one evaluation action is
@@ -84,8 +135,8 @@ def trainer_config(p: dict, switches_eval_action: bool = False) -> TrainerConfig
     the trainer node does not switch it per episode yet, so a second pass would run with
     the first pass's action under the other's name.
     """
-    p = {**TRAINER_PARAMS, **p}
-    actions = parse_eval_actions(p['eval_actions'])
+    t = section_config(TrainerParams, p)
+    actions = parse_eval_actions(t.eval_actions)
     if len(actions) > 1 and not switches_eval_action:
         raise ConfigError(
             f'eval_actions {list(actions)}: this loop cannot switch the evaluation action '
@@ -93,28 +144,28 @@ def trainer_config(p: dict, switches_eval_action: bool = False) -> TrainerConfig
             'evaluate with one action, or train in-process (curla train --in-process, '
             'curla study run)')
     curriculum = CurriculumConfig(
-        train_episodes=p['train_episodes'], switch_episode=p['switch_episode'],
-        eval_every=p['eval_every'], eval_episodes=p['eval_episodes'], traffic=p['traffic'],
-        base_seed=p['seed'], switch_mode=p['switch_mode'], start_policy=p['start_policy'],
-        gate_laps=p['gate_laps'], total_steps=p['total_steps'], switch_step=p['switch_step'],
-        switch_fraction=float(p['switch_fraction']), eval_every_steps=p['eval_every_steps'],
+        train_episodes=t.train_episodes, switch_episode=t.switch_episode,
+        eval_every=t.eval_every, eval_episodes=t.eval_episodes, traffic=t.traffic,
+        base_seed=t.seed, switch_mode=t.switch_mode, start_policy=t.start_policy,
+        gate_laps=t.gate_laps, total_steps=t.total_steps, switch_step=t.switch_step,
+        switch_fraction=float(t.switch_fraction), eval_every_steps=t.eval_every_steps,
         eval_actions=actions,
     )
-    reward = (RewardConfig.from_dict(json.loads(p['reward_json'])) if p['reward_json']
+    reward = (RewardConfig.from_dict(json.loads(t.reward_json)) if t.reward_json
               else RewardConfig())
     return TrainerConfig(
-        agent=p['agent'], curriculum=curriculum, reward=reward,
-        rules=EpisodeRules(max_steps=p['max_episode_steps'],
-                           laps_to_finish=float(p['laps'])),
-        checkpoint_every=p['checkpoint_every'], track=p['track'],
+        agent=t.agent, curriculum=curriculum, reward=reward,
+        rules=EpisodeRules(max_steps=t.max_episode_steps,
+                           laps_to_finish=float(t.laps)),
+        checkpoint_every=t.checkpoint_every, track=t.track,
     )
 
 
 def progress_line(record: EpisodeRecord, curriculum: Curriculum, states: int,
                   wall_s: float) -> str:
     """The one line per episode that `curla train`, `eval` and `drive` print."""
-    kind = 'eval ' if record.eval else 'train'
-    if record.eval and record.eval_action == 'mean':
+    kind = 'eval ' if record.evaluation else 'train'
+    if record.evaluation and record.eval_action == 'mean':
         kind = 'eval mean'  # the paper's greedy clip(mean); plain 'eval' is E[clip(a)]
     return (f'episode {record.episode:>5} [{kind}] {curriculum.progress(record)} '
             f'stage {record.stage} '
@@ -130,13 +181,13 @@ def evaluation_schedule(p: dict, track_length_m: float) -> EvalSchedule | None:
     They carry the one action of `eval_actions` (what `evaluate.eval_params` sets the
     agent to act with).
     """
-    p = {**TRAINER_PARAMS, **p}
-    if not p['evaluate_episodes']:
+    t = section_config(TrainerParams, p)
+    if not t.evaluate_episodes:
         return None
-    actions = parse_eval_actions(p['eval_actions'])
+    actions = parse_eval_actions(t.eval_actions)
     if len(actions) != 1:
         raise ConfigError(f'an evaluation runs one action; eval_actions is {list(actions)}')
-    return EvalSchedule(p['agent'], p['evaluate_episodes'], p['traffic'], p['seed'],
+    return EvalSchedule(t.agent, t.evaluate_episodes, t.traffic, t.seed,
                         track_length_m, action=actions[0])
 
 
@@ -238,7 +289,7 @@ class TrainerCore:
         """Start `plan`'s episode: the next on_step is its state 0."""
         self.plan = plan
         self.curriculum.begin(plan)
-        self._step_limit = None if plan.eval else self.curriculum.steps_left
+        self._step_limit = None if plan.evaluation else self.curriculum.steps_left
         self.tracker.reset(step_limit=self._step_limit)
         self._reward_fn = plan.step_reward(self.config.reward)
         self._step = 0
@@ -254,7 +305,7 @@ class TrainerCore:
             reward = self._reward_fn(status['alpha'], status['d'], status['speed_kmh'],
                                      status['collision_intensity'], terminal=reason)
         outcome = self.tracker.step(base._replace(reward=reward))
-        if not self.plan.eval:
+        if not self.plan.evaluation:
             self.curriculum.observe_laps(base.laps)
         self._step += 1
         record = self._finish() if outcome.done else None
@@ -272,7 +323,7 @@ class TrainerCore:
         plan = self.plan
         record = self.tracker.record(**plan.record_fields(),
                                      wall_time_s=time.time() - self._t_start)
-        self.curriculum.report(record.episode, record.eval, record.laps, record.steps)
+        self.curriculum.report(record.episode, record.evaluation, record.laps, record.steps)
         record.total_steps = self.curriculum.state.train_steps
         if self._metrics is not None:
             self._metrics.write(record)

@@ -3,11 +3,19 @@ import pytest
 import torch
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image, JointState
+from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from curla_agent.ros.agent_node import AgentNode
+from curla_agent.ros.latent_msgs import latent_msg
 from curla_sim.ros import topics
-from curla_sim.ros.common import LOCKSTEP_QOS, named_values, ns_from_stamp, stamp_from_ns
+from curla_sim.ros.common import (
+    LOCKSTEP_QOS,
+    named_values,
+    ns_from_stamp,
+    stamp_from_ns,
+    values_of,
+)
 
 torch.set_num_threads(1)
 Z = 64
@@ -37,11 +45,8 @@ def graph(ros, tmp_path):
 
 def send(pubs, ns, step, reward, done=0.0, latent=None, reward_step=None):
     stamp = stamp_from_ns(ns)
-    img = Image()
-    img.header.stamp = stamp
-    img.height, img.width, img.encoding, img.step = 1, Z, '32FC1', 4 * Z
     lat = np.full(Z, 0.1, np.float32) if latent is None else latent
-    img.data = lat.astype(np.float32).tobytes()
+    img = latent_msg(lat, Header(stamp=stamp))
     status = {f: 0.0 for f in topics.STATUS_FIELDS}
     status.update(step=float(step), speed_mps=5.0)
     # reward first: the join must not depend on arrival order
@@ -66,7 +71,7 @@ def test_control_same_stamp_and_horizon_update(graph, tmp_path):
         assert -1.0 <= steer <= 1.0 and 0.0 <= throttle <= 1.0
     # steps 1..4 completed 4 transitions = one horizon -> one update, published
     assert ros.spin_until(lambda: len(got['metrics']) == 1)
-    metrics = dict(zip(got['metrics'][0].name, got['metrics'][0].position, strict=True))
+    metrics = values_of(got['metrics'][0])
     assert metrics['n_updates'] == 1.0 and metrics['rollout_len'] == 4.0
     assert set(metrics) == set(topics.AGENT_METRICS_FIELDS)
     assert any((tmp_path / 'tb').iterdir())
@@ -90,11 +95,7 @@ def test_bad_input_is_dropped_and_the_real_parts_complete_the_step(graph):
     # Malformed parts stamped like step 1: none may complete the step or replace a real part.
     stamp = stamp_from_ns(20)
     for latent in (np.full(Z, np.nan, np.float32), np.zeros(Z - 1, np.float32)):
-        img = Image()
-        img.header.stamp = stamp
-        img.height, img.width, img.encoding, img.step = 1, latent.size, '32FC1', 4 * latent.size
-        img.data = latent.tobytes()
-        pubs['latent'].publish(img)
+        pubs['latent'].publish(latent_msg(latent, Header(stamp=stamp)))
     no_speed = {f: 0.0 for f in topics.STATUS_FIELDS if f != 'speed_mps'}
     pubs['status'].publish(named_values(stamp, no_speed))
     pubs['reward'].publish(named_values(stamp, dict(reward=float('nan'), done=0.0,
@@ -118,7 +119,8 @@ def test_bad_input_is_dropped_and_the_real_parts_complete_the_step(graph):
     send(pubs, 30, 2, reward=1.0, reward_step=5)
     assert ros.spin_until(lambda: len(got['control']) == 3)
     assert agent.drops.counts['reward mismatch'] == 1
-    assert len(agent.agent.learner.buffer) == 1 and 'reward missing' in agent.agent.last.warning
+    # The agent dropped the transition (its warning says 'reward missing').
+    assert len(agent.agent.learner.buffer) == 1 and agent.agent.n_dropped == 1
 
 
 @pytest.mark.node
@@ -152,15 +154,12 @@ def test_missing_reward_times_out_and_acts(graph):
     send(pubs, 10, 0, reward=0.0)
     assert ros.spin_until(lambda: len(got['control']) == 1)
     stamp = stamp_from_ns(20)
-    img = Image()
-    img.header.stamp = stamp
-    img.height, img.width, img.encoding, img.step = 1, Z, '32FC1', 4 * Z
-    img.data = np.zeros(Z, np.float32).tobytes()
+    img = latent_msg(np.zeros(Z, np.float32), Header(stamp=stamp))
     status = {f: 0.0 for f in topics.STATUS_FIELDS}
     status['step'] = 1.0
     pubs['status'].publish(named_values(stamp, status))
     pubs['latent'].publish(img)
     assert ros.spin_until(lambda: len(got['control']) == 2, timeout=3.0)
     assert ns_from_stamp(got['control'][-1].header.stamp) == 20
-    assert 'reward missing' in agent.agent.last.warning
+    assert agent.agent.n_dropped == 1  # the transition into step 1: 'reward missing'
     assert len(agent.agent.learner.buffer) == 0

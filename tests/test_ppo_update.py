@@ -13,6 +13,7 @@ from curla_agent.ppo import (
     normalize_advantages,
     ppo_loss,
 )
+from curla_agent.ppo.config import ActionDistribution
 from curla_agent.ppo.learner import expected_clipped_action
 from curla_agent.ppo.update import LOSS_TERMS
 
@@ -84,7 +85,7 @@ def test_advantages_normalized_per_rollout():
 
 def autograd_loss(head, value, log_std, actions, old_log_probs, adv, returns, config):
     """The PPO loss written with torch ops, differentiated by autograd: the oracle."""
-    if config.action_distribution == 'squashed':
+    if config.action_distribution is ActionDistribution.SQUASHED:
         mean = head
     else:
         low, high = torch.tensor(config.action_low), torch.tensor(config.action_high)
@@ -377,8 +378,8 @@ def test_squashed_policy_maps_samples_through_tanh_and_acts_with_tanh_of_mu():
     assert act.log_prob == pytest.approx(want, abs=1e-5)
     fill(squashed)                     # the update runs on raw actions, as with clipping
     assert np.isfinite(squashed.update(np.ones(6, np.float32))['policy_loss'])
-    with pytest.raises(ConfigError, match="action_distribution must be one of clipped, "
-                                          "squashed, linear, got 'beta'"):
+    with pytest.raises(ConfigError, match="ActionDistribution: unknown value 'beta'; "
+                                          "valid: 'clipped', 'squashed', 'linear'"):
         PPOLearner(dataclasses.replace(TINY, action_distribution='beta'))
 
 
@@ -419,8 +420,8 @@ def test_orthogonal_init_has_sb3_gains_and_a_mean_near_zero():
     assert float(value.norm()) == pytest.approx(1.0, abs=1e-6)
     assert all(float(m.bias.abs().max()) == 0.0 for m in model.modules()
                if isinstance(m, torch.nn.Linear))
-    with pytest.raises(ConfigError, match="weight_init must be one of reference, "
-                                          "orthogonal, got 'he'"):
+    with pytest.raises(ConfigError, match="WeightInit: unknown value 'he'; "
+                                          "valid: 'reference', 'orthogonal'"):
         PPOLearner(dataclasses.replace(TINY, weight_init='he'))
 
 

@@ -1,13 +1,41 @@
 """PPO hyperparameters: the paper's Table 2 values as defaults."""
 
-import math
 from dataclasses import dataclass
+from enum import Enum
 
-from curla_agent.errors import ConfigError
+from curla_sim.configtools import check, coerce_fields
 
-ACTION_DISTRIBUTIONS = ('clipped', 'squashed', 'linear')
-WEIGHT_INITS = ('reference', 'orthogonal')
-ADVANTAGE_NORMS = ('rollout', 'minibatch', 'none')
+
+class ActionDistribution(Enum):
+    """How a Gaussian sample becomes the env's action (`PPOConfig.action_distribution`)."""
+
+    CLIPPED = 'clipped'
+    """The reference: a tanh-mapped mean, the env gets clip(raw)."""
+    SQUASHED = 'squashed'
+    """Ours, an option: an unbounded mean, the env gets the box mapped through tanh(raw)."""
+    LINEAR = 'linear'
+    """SB3's and CleanRL's: an unbounded linear mean, the env gets clip(raw)."""
+
+
+class WeightInit(Enum):
+    """How the policy and value networks start (`PPOConfig.weight_init`)."""
+
+    REFERENCE = 'reference'
+    """Glorot-uniform layers, zero biases, a mean layer of variance mean_init_scale / fan_in."""
+    ORTHOGONAL = 'orthogonal'
+    """SB3's and CleanRL's: orthogonal layers, gain sqrt(2); mean layer 0.01, value layer 1."""
+
+
+class AdvantageNorm(Enum):
+    """Over what advantages are normalised to zero mean, unit std."""
+
+    ROLLOUT = 'rollout'
+    """The whole rollout (the reference code)."""
+    MINIBATCH = 'minibatch'
+    """Each minibatch (SB3 and CleanRL)."""
+    NONE = 'none'
+    """Not at all."""
+
 
 @dataclass(frozen=True)
 class PPOConfig:
@@ -54,7 +82,7 @@ class PPOConfig:
     """Evaluation acts with E[clip(a)], the mean of the clipped Gaussian actually executed;
     False = clip(mean), the reference. The clipped mean can sit at a bound while the samples
     drive (measured: mean throttle 0.002, a parked car; docs/results/long-curla.md)."""
-    action_distribution: str = 'clipped'
+    action_distribution: ActionDistribution = ActionDistribution.CLIPPED
     """'clipped' (the reference): raw ~ N(mean, std) with a tanh-mapped mean, the env gets
     clip(raw). 'squashed' (ours, an option): raw ~ N(mu, std) with an unbounded mu, the env
     gets the box mapped through tanh(raw), and evaluation acts with tanh(mu), the median of
@@ -63,37 +91,22 @@ class PPOConfig:
     'linear' (SB3's and CleanRL's): raw ~ N(mu, std) with an unbounded linear mu, the env
     gets clip(raw), evaluation as 'clipped'; with a mean layer starting near 0 the
     throttle starts near its low bound, where the tanh-mapped mean starts mid-box."""
-    weight_init: str = 'reference'
+    weight_init: WeightInit = WeightInit.REFERENCE
     """'reference': Glorot-uniform layers, zero biases, the mean layer drawn with variance
     mean_init_scale / fan_in (the reference code's TF1 defaults). 'orthogonal' (SB3 and
     CleanRL): orthogonal layers with gain sqrt(2), the mean layer with gain 0.01 and the
     value layer with gain 1, zero biases."""
     seed: int = 0
     """Seed of weight init, action sampling and minibatch shuffling (ours)."""
-    advantage_norm: str = 'rollout'
+    advantage_norm: AdvantageNorm = AdvantageNorm.ROLLOUT
     """Advantages normalised to zero mean, unit std over the whole rollout ('rollout', the
     reference code), over each minibatch ('minibatch', SB3 and CleanRL), or not ('none')."""
     adam_eps: float = 1e-8
     """Adam's epsilon (the reference code's TF default 1e-8; SB3 and CleanRL use 1e-5)."""
 
-    @property
-    def obs_dim(self) -> int:
-        """Size of the policy input: latent plus measurements."""
-        return self.z_dim + self.n_measurements
-
-    @property
-    def action_dim(self) -> int:
-        """Number of action components."""
-        return len(self.action_low)
-
-    @property
-    def n_minibatches(self) -> int:
-        """Minibatches per epoch over a full rollout (the last one may be smaller)."""
-        return math.ceil(self.horizon / self.batch_size)
-
-    def validate(self) -> 'PPOConfig':
-        """Raise ConfigError naming the valid range for the first bad field; return self."""
-        checks = (
+    def __post_init__(self):
+        coerce_fields(self)
+        check(PPOConfig, (
             (self.batch_size >= 1, f'batch_size must be >= 1, got {self.batch_size}'),
             (self.horizon >= 1, f'horizon must be >= 1, got {self.horizon}'),
             (self.epochs >= 1, f'epochs must be >= 1, got {self.epochs}'),
@@ -115,22 +128,19 @@ class PPOConfig:
             (all(lo < hi for lo, hi in zip(self.action_low, self.action_high, strict=False)),
              f'every action_low must be < action_high, got {self.action_low} '
              f'and {self.action_high}'),
-            (self.action_distribution in ACTION_DISTRIBUTIONS,
-             f'action_distribution must be one of {", ".join(ACTION_DISTRIBUTIONS)}, got '
-             f'{self.action_distribution!r}'),
-            (self.advantage_norm in ADVANTAGE_NORMS,
-             f'advantage_norm must be one of {", ".join(ADVANTAGE_NORMS)}, got '
-             f'{self.advantage_norm!r}'),
-            (self.weight_init in WEIGHT_INITS,
-             f'weight_init must be one of {", ".join(WEIGHT_INITS)}, got '
-             f'{self.weight_init!r}'),
             (self.adam_eps > 0.0, f'adam_eps must be > 0, got {self.adam_eps}'),
             (len(self.pi_hidden) >= 1 and len(self.vf_hidden) >= 1
              and min(self.pi_hidden + self.vf_hidden) >= 1,
              f'pi_hidden and vf_hidden need >= 1 layer of >= 1 unit, got {self.pi_hidden} '
              f'and {self.vf_hidden}'),
-        )
-        for ok, message in checks:
-            if not ok:
-                raise ConfigError(message)
-        return self
+        ))
+
+    @property
+    def obs_dim(self) -> int:
+        """Size of the policy input: latent plus measurements."""
+        return self.z_dim + self.n_measurements
+
+    @property
+    def action_dim(self) -> int:
+        """Number of action components."""
+        return len(self.action_low)

@@ -5,7 +5,7 @@ import math
 import torch
 from torch import nn
 
-from curla_agent.ppo.config import PPOConfig
+from curla_agent.ppo.config import ActionDistribution, PPOConfig, WeightInit
 
 HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 HALF_LOG_2PI_E = 0.5 * math.log(2.0 * math.pi * math.e)
@@ -43,12 +43,12 @@ class ActorCritic(nn.Module):
         # low + (t + 1) / 2 * (high - low) == center + half_range * t: one fused op.
         self.register_buffer('action_center', (high + low) / 2)
         self.register_buffer('action_half_range', (high - low) / 2)
-        self.squashed = config.action_distribution == 'squashed'
-        self.bounded_mean = config.action_distribution == 'clipped'
+        self.squashed = config.action_distribution is ActionDistribution.SQUASHED
+        self.bounded_mean = config.action_distribution is ActionDistribution.CLIPPED
         self._init_weights(config, generator)
 
     def _init_weights(self, config: PPOConfig, generator: torch.Generator | None) -> None:
-        if config.weight_init == 'orthogonal':
+        if config.weight_init is WeightInit.ORTHOGONAL:
             # SB3's ActorCriticPolicy (ortho_init=True) and CleanRL's layer_init: the policy
             # starts with a near-zero mean, so exploration comes from sigma alone.
             for module in self.modules():

@@ -1,17 +1,14 @@
 """Encoder node: camera image_k in, latent mean_k out with the same stamp (lockstep).
 
-Parameters: `weights` (encoder .pt; empty = the shipped file of `target`), `target`
-('segmentation' or 'rgb', which shipped weights), `threads` (1), `backend`
-('onnxruntime', default, or 'torch'; see curla_agent.vae.encoder).
+Parameters: `EncoderParams` (curla_agent.vae.encoder).
 Malformed images, and a second image with a stamp already encoded, are dropped with a
 throttled warning and counted (logged at exit); nothing is published for them. The
 parameters are fixed once the encoder is loaded: setting one is refused with the reason.
 Run: `python -m curla_agent.ros.encoder_node --ros-args -p target:=rgb`.
 """
 
-import time
+from dataclasses import fields
 
-import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import Image
@@ -20,9 +17,8 @@ from curla_agent.ros.latent_msgs import (
     ImageMessageError,
     image_to_array,
     latent_msg,
-    rgb_image_msg,
 )
-from curla_agent.vae.encoder import Backend, Encoder, load_encoder
+from curla_agent.vae.encoder import EncoderParams
 from curla_sim.ros import topics
 from curla_sim.ros.common import (
     exit_logger,
@@ -30,12 +26,12 @@ from curla_sim.ros.common import (
     lean_subscription,
     ns_from_stamp,
     run_node,
-    stamp_from_ns,
 )
 from curla_sim.ros.drops import DropCounter, RecentStamps, warn_drop
+from curla_sim.ros.params import config_from_node
 
-DEFAULT_TARGET = 'segmentation'
-ENCODER_PARAMS = ('weights', 'target', 'threads', 'backend')
+FIXED_PARAMS = tuple(f.name for f in fields(EncoderParams))
+"""All of them: the encoder is loaded once."""
 
 
 class EncoderNode(Node):
@@ -43,11 +39,8 @@ class EncoderNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('curla_encoder', **kwargs)
-        weights = self.declare_parameter('weights', '').value
-        target = self.declare_parameter('target', DEFAULT_TARGET).value
-        threads = self.declare_parameter('threads', 1).value
-        backend = self.declare_parameter('backend', Backend.ONNXRUNTIME.value).value
-        self.encoder = load_encoder(target, weights or None, threads=threads, backend=backend)
+        self.params = config_from_node(self, EncoderParams)
+        self.encoder = self.params.load()
         self.drops = DropCounter()
         self._encoded = RecentStamps()
         self._pub = lean_publisher(self, Image, topics.LATENT)
@@ -78,7 +71,7 @@ class EncoderNode(Node):
         self._pub.publish(latent_msg(self.encoder(image), msg.header))
 
     def _on_set_parameters(self, params) -> SetParametersResult:
-        fixed = [p.name for p in params if p.name in ENCODER_PARAMS]
+        fixed = [p.name for p in params if p.name in FIXED_PARAMS]
         if fixed:
             return SetParametersResult(successful=False, reason=(
                 f'{", ".join(fixed)}: fixed once the encoder is loaded; restart the node '
@@ -89,34 +82,6 @@ class EncoderNode(Node):
         """Log what was dropped with the node."""
         exit_logger(self).info(self.drops.summary())
         return super().destroy_node()
-
-
-def bench_encode(encoder: Encoder, iterations: int = 1000, warmup: int = 50) -> dict:
-    """Batch-1 latency of the node's work: build Image, to ndarray, encode, build latent."""
-    rng = np.random.default_rng(0)
-    frames = rng.integers(0, 256, (8, *encoder.shape), dtype=np.uint8)
-    total, encode_only = [], []
-    for i in range(warmup + iterations):
-        frame = frames[i % len(frames)]
-        t0 = time.perf_counter()
-        msg = rgb_image_msg(frame)
-        msg.header.stamp = stamp_from_ns(i)
-        image = image_to_array(msg, encoder.shape)
-        t1 = time.perf_counter()
-        latent = encoder(image)
-        t2 = time.perf_counter()
-        latent_msg(latent, msg.header)
-        t3 = time.perf_counter()
-        if i >= warmup:
-            total.append(t3 - t0)
-            encode_only.append(t2 - t1)
-    total_ms = np.array(total) * 1e3
-    enc_ms = np.array(encode_only) * 1e3
-    return {'encode_ms_p50': float(np.percentile(total_ms, 50)),
-            'encode_ms_p99': float(np.percentile(total_ms, 99)),
-            'encode_ms_mean': float(total_ms.mean()),
-            'network_only_ms_p50': float(np.percentile(enc_ms, 50)),
-            'iterations': iterations}
 
 
 def main(args=None) -> None:

@@ -6,6 +6,8 @@ Only argparse here at import time; every handler imports what it needs.
 import sys
 import warnings
 
+from curla_sim.track import DEFAULT_TRACK
+
 
 def register(subparsers) -> None:
     """Add `curla bag ...` to the top-level parser."""
@@ -101,7 +103,7 @@ def _analyze(args) -> int:
         for a in analyses:
             r = a.record
             note = '' if a.complete else '  (bag ends mid-episode)'
-            print(f'{r.episode:>5} {"eval" if r.eval else "train":<5} {r.laps:>6.3f} '
+            print(f'{r.episode:>5} {"eval" if r.evaluation else "train":<5} {r.laps:>6.3f} '
                   f'{r.distance_m:>8.1f} {r.avg_speed_kmh:>6.2f} {r.collisions:>4} '
                   f'{r.collisions_per_km:>8.2f} {r.episode_return:>8.2f} {r.steps:>6}  '
                   f'{r.termination.value}{note}')
@@ -143,7 +145,7 @@ def _write_outputs(analyses, out, args) -> None:
     if not chosen:
         chosen = []
         for evaluation in (False, True):
-            last = [a.record.episode for a in analyses if a.record.eval == evaluation]
+            last = [a.record.episode for a in analyses if a.record.evaluation == evaluation]
             chosen += last[-1:]
     missing = [n for n in chosen if n not in by_index]
     if missing:
@@ -165,7 +167,7 @@ def _track(args, analyses):
     from curla_sim.track import get_track
 
     name = args.track or next((a.summary['track'] for a in analyses if 'track' in a.summary),
-                              'highway')
+                              DEFAULT_TRACK)
     return get_track(name)
 
 

@@ -56,6 +56,15 @@ def image(ns, pixels):
     })
 
 
+def latent(ns, values):
+    """A serialized 32FC1 latent Image (1 x z, the layout of curla_agent.ros.latent_msgs)."""
+    data = np.ascontiguousarray(values, '<f4')
+    return encode('sensor_msgs/msg/Image', {
+        'header': {'stamp': _stamp(ns), 'frame_id': ''}, 'height': 1, 'width': data.size,
+        'encoding': '32FC1', 'is_bigendian': 0, 'step': 4 * data.size, 'data': data.tobytes(),
+    })
+
+
 def clock(ns):
     """A serialized rosgraph_msgs/Clock at `ns`."""
     return encode('rosgraph_msgs/msg/Clock', {'clock': _stamp(ns)})
@@ -108,7 +117,7 @@ def synthetic_run(rules=None, image_shape=(8, 16)):
         laps = 0.0
         killed = index == 3
         context = dict(episode=index, train_episode=train_done, agent='curla',
-                       stage=1 + (index >= 2), eval=p['eval'], seed=100 + index,
+                       stage=1 + (index >= 2), evaluation=p['eval'], seed=100 + index,
                        traffic=0 if index < 2 else 5, start_s=50.0 * index)
         for k in range(len(p['speed'])):
             laps = laps + p['dlaps'] if k else 0.0
