@@ -18,8 +18,9 @@ of its metrics.csv; "the last 10 %" = rows whose `total_steps` >= 0.9 T):
 - `train_laps`, `train_kmh`: mean laps and mean average speed of the training episodes
   that end in the last 10 % of the training steps;
 - `eval_laps_<action>`, `eval_kmh_<action>`: the same means over the evaluation episodes
-  of that action evaluated in the last 10 % of the training steps (the final round after
-  the budget ran out included);
+  of that action evaluated in the last 10 % of the training steps; when no round fell in
+  that window (a round follows every 10th training episode, and late episodes can be
+  9,000 steps long), the episodes of the run's last round;
 - `traffic_collisions_per_km`: collisions / km pooled over the stage-2 (traffic) training
   episodes: their summed collision events over their summed distance (floored at 1 m);
 - `traffic_contact_share`: their summed `contact_steps` over their summed states
@@ -426,6 +427,11 @@ def seed_figures(run: SeedRun, actions: Sequence[str] = STUDY_EVAL_ACTIONS) -> d
     for action in actions:
         evals = [r for r in records if r.evaluation and r.eval_action == action]
         late_eval = [r for r in evals if r.total_steps >= since]
+        if evals and not late_eval:
+            # No round in the window (rounds come every 10 training episodes, and late
+            # episodes are long): the run's last round stands for its end.
+            last = evals[-1].total_steps
+            late_eval = [r for r in evals if r.total_steps == last]
         out[f'eval_laps_{action}'] = _mean([r.laps for r in late_eval])
         out[f'eval_kmh_{action}'] = _mean([r.avg_speed_kmh for r in late_eval])
         first = next((r for r in evals if r.laps >= 1.0), None)

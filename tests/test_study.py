@@ -236,3 +236,23 @@ def test_study_run_tiny_budget_produces_the_layout(tmp_path):
     assert sum('done before, kept' in line for line in lines) == len(study.FINAL_PARTS)
     table = study.study_table(runs)
     assert table['paper']['onefold']['training_steps'].mean == 200.0
+
+
+@pytest.mark.unit
+def test_without_a_round_in_the_last_tenth_the_last_round_stands_for_the_end(tmp_path):
+    # Training episodes of 100 steps up to 600, then one of 400 (to 1000): the last round
+    # (after the 6th episode, at 600 steps) is before the 900-step window.
+    rows, episode = [], 0
+    for i, steps in enumerate((100, 200, 300, 400, 500, 600, 1000)):
+        rows.append(record(episode, i, steps, 1, laps=0.1))
+        episode += 1
+        if i in (2, 5):
+            for action, laps in (('mean', 0.2 * i), ('expected', 0.3 * i)):
+                rows.append(record(episode, i + 1, steps, 1, action, laps=laps, kmh=10 * i))
+                episode += 1
+    run = study.SeedRun(arm='paper', agent='curla', seed=0, path=tmp_path, records=rows,
+                        config={}, final=None)
+    figs = study.seed_figures(run)
+    assert figs['eval_laps_mean'] == pytest.approx(1.0)       # round 2 (i = 5), not 0.4
+    assert figs['eval_laps_expected'] == pytest.approx(1.5)
+    assert figs['eval_kmh_expected'] == 50.0
