@@ -235,7 +235,8 @@ def final_evaluation(run_dir: Path, episodes: int = 5, max_episode_steps: int = 
                      echo: Callable[[str], None] | None = print) -> dict:
     """Evaluate the run's last checkpoint on every FINAL_PARTS block; writes final_eval.json.
 
-    Episode j of a block uses seed j (the same traffic for every run of the study). The
+    Episode j of a block uses seed j (the same traffic for every run of the study); a block
+    without traffic runs one episode (the seed would change nothing in it). The
     file is written after each block and a block already there for the same checkpoint
     (SHA-256), episodes and step cap is not run again, so an interrupted final evaluation
     resumes.
@@ -266,10 +267,13 @@ def final_evaluation(run_dir: Path, episodes: int = 5, max_episode_steps: int = 
             continue
         part_track = part.track or track
         part_traffic = traffic if part.traffic else 0
+        # The seed only places traffic and the policy acts deterministically: on an empty
+        # track the 5 episodes would be one episode 5 times, so it runs once.
+        count = episodes if part_traffic else 1
         if echo:
-            echo(f'curla study: final evaluation {part.name}: {episodes} episode(s) on '
+            echo(f'curla study: final evaluation {part.name}: {count} episode(s) on '
                  f'{part_track}, {part_traffic} cars, action {part.action}')
-        records = evaluate.evaluate(source, episodes, part_track, part_traffic, part.action,
+        records = evaluate.evaluate(source, count, part_track, part_traffic, part.action,
                                     seed=0, laps=3.0, max_episode_steps=max_episode_steps,
                                     echo=echo)
         summary = evaluate.summarize(records, part=part.name, track=part_track,

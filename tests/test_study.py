@@ -209,7 +209,7 @@ def test_resume_differences_ignore_flags_paths_and_budget(tmp_path):
 @pytest.mark.slow
 def test_study_run_tiny_budget_produces_the_layout(tmp_path):
     lines = []
-    kwargs = dict(runs_dir=tmp_path / 'runs', out=tmp_path / 'tree', final_episodes=1,
+    kwargs = dict(runs_dir=tmp_path / 'runs', out=tmp_path / 'tree', final_episodes=2,
                   eval_every=2, max_episode_steps=50, final_max_steps=10, echo=lines.append)
     assert study.run('onefold', 2, 200, **kwargs) == 0
     seed = tmp_path / 'tree' / 'paper' / 'onefold' / 'seed2'
@@ -225,6 +225,10 @@ def test_study_run_tiny_budget_produces_the_layout(tmp_path):
     assert list(final['parts']) == [p.name for p in study.FINAL_PARTS]
     assert final['parts']['lap_traffic']['traffic'] == 20
     assert final['parts']['oval']['track'] == 'oval'
+    # two episodes in traffic (seeds 0, 1); the empty blocks once (the seed changes nothing)
+    assert [e['seed'] for e in final['parts']['lap_traffic']['episodes']] == [0, 1]
+    assert all(len(p['episodes']) == 1 for name, p in final['parts'].items()
+               if name != 'lap_traffic')
     assert all(p['episodes'][0]['steps'] <= 10 for p in final['parts'].values())
     assert final['parts']['lap_empty_mean']['episodes'][0]['eval_action'] == 'mean'
     config = json.loads((seed / 'config.json').read_text())
