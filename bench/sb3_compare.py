@@ -27,6 +27,7 @@ training episode that drove >= 385 m, the 0.26-lap plateau before the 60 m curve
 
 import argparse
 import dataclasses
+import enum
 import json
 import math
 import os
@@ -41,6 +42,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from curla_sim.configtools import parse_enum
 from curla_sim.track import DEFAULT_TRACK
 
 PLATEAU_M = 385.0
@@ -340,6 +342,8 @@ def parse_value(text: str, annotation):
         raise ValueError(f'not a boolean: {text!r}')
     if annotation in (int, float, str):
         return annotation(text)
+    if isinstance(annotation, type) and issubclass(annotation, enum.Enum):
+        return parse_enum(annotation, text)  # its error is a ValueError naming the valid
     raise ValueError(f'cannot parse a {annotation!r} field')
 
 
@@ -500,7 +504,8 @@ def train_ours(steps: int, seed: int, overrides: dict, out: Path | None,
     settings = config_to_dict(ppo)
     header = {**header, 'settings': {**settings, 'measurement_scale':
                                      list(online.measurement_scale)},
-              'ours_overrides': overrides}
+              'ours_overrides': {k: v.value if isinstance(v, enum.Enum) else v
+                                 for k, v in overrides.items()}}
     header['label'] = setting_label(header)
     recorder = Recorder(out, header)
     done = 0
