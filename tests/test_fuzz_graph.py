@@ -98,9 +98,12 @@ def test_a_flood_of_bad_and_wrong_messages_changes_no_transition(tmp_path, env):
                         'status missing fields', 'status not finite', 'status out of range',
                         'status malformed', 'status stale stamp', 'reward missing fields',
                         'reward not finite', 'reward out of range', 'reward stale stamp'),
+        # Not 'status wrong stamp': the fuzzer's copy of a status (a stamp off the grid) is
+        # dropped for that only if it beats the real one to the trainer, a race the trainer
+        # usually wins since its recorder has a thread of its own; test_drops covers it.
         'curla_trainer': ('status missing fields', 'status not finite', 'status out of range',
                           'status malformed', 'status duplicate', 'status stale step',
-                          'status wrong episode', 'status wrong stamp'),
+                          'status wrong episode'),
     }
     for node, reasons in expected.items():
         assert summaries[node].startswith('dropped: ')
