@@ -12,6 +12,7 @@ import os
 from dataclasses import fields
 from pathlib import Path
 
+from curla_agent.tensorboard import ScalarLog
 from curla_sim.files import atomic_write_text
 from curla_trainer.episode import ROW_NAMES, EpisodeRecord
 from curla_trainer.errors import CurlaTrainerError
@@ -162,13 +163,8 @@ TB_SCALARS = ('laps', 'avg_speed_kmh', 'distance_m', 'collisions_per_km', 'episo
               'steps')
 
 
-class TensorBoardLogger:
+class TensorBoardLogger(ScalarLog):
     """TensorBoard scalars per episode under `train/` or `eval/` (torch imported lazily)."""
-
-    def __init__(self, logdir: str | os.PathLike):
-        from torch.utils.tensorboard import SummaryWriter  # heavy: only when used
-
-        self._writer = SummaryWriter(log_dir=str(logdir))
 
     def log(self, record: EpisodeRecord) -> None:
         """Write the record's scalars at step = its training-episode count.
@@ -179,21 +175,6 @@ class TensorBoardLogger:
         prefix = 'train'
         if record.evaluation:
             prefix = 'eval_mean' if record.eval_action == 'mean' else 'eval'
-        for name in TB_SCALARS:
-            self._writer.add_scalar(
-                f'{prefix}/{name}', float(getattr(record, name)), record.train_episode
-            )
-        self._writer.add_scalar(f'{prefix}/stage', record.stage, record.train_episode)
-
-    def log_scalars(self, values: dict[str, float], step: int) -> None:
-        """Any other scalars (e.g. PPO update metrics) at `step`."""
-        for name, value in values.items():
-            self._writer.add_scalar(name, float(value), step)
-
-    def flush(self) -> None:
-        """Flush pending events to disk."""
-        self._writer.flush()
-
-    def close(self) -> None:
-        """Flush and close."""
-        self._writer.close()
+        values = {name: getattr(record, name) for name in TB_SCALARS}
+        values['stage'] = record.stage
+        self.log_scalars(values, record.train_episode, prefix=f'{prefix}/')

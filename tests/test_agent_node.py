@@ -74,7 +74,13 @@ def test_control_same_stamp_and_horizon_update(graph, tmp_path):
     metrics = values_of(got['metrics'][0])
     assert metrics['n_updates'] == 1.0 and metrics['rollout_len'] == 4.0
     assert set(metrics) == set(topics.AGENT_METRICS_FIELDS)
-    assert any((tmp_path / 'tb').iterdir())
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(tmp_path / 'tb'))
+    acc.Reload()
+    # one point per update at step n_updates, equal to what /agent/metrics carried
+    [point] = acc.Scalars('ppo/policy_loss')
+    assert point.step == 1 and point.value == pytest.approx(metrics['policy_loss'])
 
 
 @pytest.mark.node

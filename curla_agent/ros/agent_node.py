@@ -35,6 +35,7 @@ from curla_agent.online import (
 )
 from curla_agent.ppo.config import PPOConfig
 from curla_agent.ros.latent_msgs import ImageMessageError, agent_latent
+from curla_agent.tensorboard import ScalarLog
 from curla_sim.configtools import coerce_fields, parse_enum
 from curla_sim.ros import topics
 from curla_sim.ros.common import (
@@ -212,12 +213,8 @@ class AgentNode(Node):
         tb_dir = self._param('tensorboard_dir')
         if tb_dir:
             if self._writer is None:
-                from torch.utils.tensorboard import SummaryWriter
-
-                self._writer = SummaryWriter(tb_dir)
-            step = int(record['n_updates'])
-            for key, value in record.items():
-                self._writer.add_scalar(f'ppo/{key}', value, step)
+                self._writer = ScalarLog(tb_dir)
+            self._writer.log_scalars(record, int(record['n_updates']), prefix='ppo/')
             self._writer.flush()
 
     # -- services and parameters ----------------------------------------------------------
