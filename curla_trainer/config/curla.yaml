@@ -5,9 +5,9 @@
 # file to runs/NAME/params.yaml and starts every node with --params-file on it.
 curla_sim:
   ros__parameters:
-    # Also in curla_trainer (which needs the lap length): `curla train` copies the trainer's
-    # over this one (launch.resolve); a plain `ros2 launch` passes this file as is.
-    track: highway          # registered layout (highway, oval, chicane) or a track file
+    # track: set once, in curla_trainer below (the trainer needs the lap length too);
+    # `curla train` gives the sim the trainer's (launch.resolve). Run by hand, the sim
+    # takes its own default, curla_sim.track.DEFAULT_TRACK.
     control_period: 0.05    # s per control step (20 Hz)
     substeps: 5             # physics substeps per control step
     camera_width: 160       # the paper: 160x80 RGB
