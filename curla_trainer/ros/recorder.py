@@ -7,23 +7,11 @@ the latest stamp seen, so every message of a bag sits on the sim-time axis.
 
 The trainer calls `start_episode(evaluation)` before it asks the sim for a reset: the
 camera frames of that episode are then kept by `curla_trainer.bag.policy.keep_message`.
-
-With `own_thread` (what the trainer uses) the subscriptions live on a second node of the
-same Context, spun by its own executor in a background thread at a lower priority and free
-to run on any CPU. In lockstep the trainer's process shares a CPU with the sim and the
-agent; about ten recorded messages a step, each an executor wake-up, would otherwise be
-handled on that CPU between the sim's steps and lengthen every step. The thread instead
-runs where a CPU is idle (the encoder's, between encodes), and only the trainer's own
-status-to-reward answer stays on the lockstep path.
 """
 
-import os
-import threading
 import time
 from collections.abc import Sequence
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -68,22 +56,11 @@ class BagRecorder:
 
     SUBSCRIPTION_DEPTH = 200
     """Queue depth of the recorder's subscriptions (metadata keeps the topic's own QoS)."""
-    THREAD_NICE = 10
-    """Niceness added to the recording thread: the lockstep nodes win a contested CPU."""
 
     def __init__(self, node: Node, directory, topics: Sequence[tuple[str, type, QoSProfile]],
-                 config: RecordingConfig | None = None, continue_bag: bool = False,
-                 own_thread: bool = False):
-        self.config = config = config or RecordingConfig()
-        self._lock = threading.Lock()
-        self._thread = None
-        self._stop = threading.Event()
-        if own_thread:
-            node = rclpy.create_node(
-                f'{node.get_name()}_recorder', namespace=node.get_namespace(),
-                context=node.context, start_parameter_services=False, enable_rosout=False)
+                 config: RecordingConfig | None = None, continue_bag: bool = False):
         self.node = node
-        self._owns_node = own_thread
+        self.config = config = config or RecordingConfig()
         self.writer = BagWriter(directory, chunk_size=config.chunk_size,
                                 flush_every_s=config.flush_every_s, continue_bag=continue_bag)
         self.evaluation = False
@@ -103,30 +80,7 @@ class BagRecorder:
                                 depth=max(int(qos.depth), self.SUBSCRIPTION_DEPTH))
             self._subscriptions.append(lean_subscription(
                 node, msg_type, topic, self._callback(topic, stamped), listen, raw=True))
-        if own_thread:
-            self._thread = threading.Thread(target=self._spin, name='bag_recorder',
-                                            daemon=True)
-            self._thread.start()
 
-    def _spin(self) -> None:
-        from rclpy.executors import SingleThreadedExecutor
-
-        try:
-            # Linux: affinity and niceness of the calling thread only (tid = 0 / native id).
-            os.sched_setaffinity(0, range(os.cpu_count() or 1))
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(),
-                           min(19, os.getpriority(os.PRIO_PROCESS, 0) + self.THREAD_NICE))
-        except OSError:
-            pass  # a restricted cpuset or no permission: record from where we are
-        executor = SingleThreadedExecutor(context=self.node.context)
-        executor.add_node(self.node)
-        try:
-            while not self._stop.is_set() and self.node.context.ok():
-                executor.spin_once(timeout_sec=0.05)
-        except ExternalShutdownException:
-            pass  # rclpy shut down (a signal): close() still finalizes the bag
-        finally:
-            executor.shutdown(timeout_sec=0)
     def _callback(self, topic: str, stamped: bool):
         def on_message(data: bytes) -> None:
             self.record(topic, data, stamped)
@@ -135,33 +89,23 @@ class BagRecorder:
 
     def start_episode(self, evaluation: bool) -> None:
         """Start counting camera frames for a new episode of the given kind."""
-        with self._lock:
-            self.evaluation = bool(evaluation)
-            self._frames.clear()
+        self.evaluation = bool(evaluation)
+        self._frames.clear()
 
     def record(self, topic: str, data: bytes, stamped: bool) -> None:
         """Write one received message if the recording policy keeps it."""
         receive_ns = time.time_ns()
-        with self._lock:
-            self.received[topic] = self.received.get(topic, 0) + 1
-            if stamped:
-                self.latest_stamp_ns = leading_stamp_ns(data)
-            frame = self._frames.get(topic, 0)
-            self._frames[topic] = frame + 1
-            if keep_message(self.config, topic, self.evaluation, frame):
-                self.writer.write(topic, data, receive_ns, self.latest_stamp_ns)
+        self.received[topic] = self.received.get(topic, 0) + 1
+        if stamped:
+            self.latest_stamp_ns = leading_stamp_ns(data)
+        frame = self._frames.get(topic, 0)
+        self._frames[topic] = frame + 1
+        if keep_message(self.config, topic, self.evaluation, frame):
+            self.writer.write(topic, data, receive_ns, self.latest_stamp_ns)
 
     def close(self) -> None:
-        """Stop subscribing (and the thread) and finalize the bag (summary + metadata.yaml)."""
-        if self._thread is not None:
-            self._stop.set()
-            self._thread.join()
-            self._thread = None
+        """Stop subscribing and finalize the bag (summary + metadata.yaml)."""
         for sub in self._subscriptions:
             self.node.destroy_subscription(sub)
         self._subscriptions.clear()
-        if self._owns_node:
-            self.node.destroy_node()
-            self._owns_node = False
-        with self._lock:
-            self.writer.close()
+        self.writer.close()

@@ -183,8 +183,7 @@ class TrainerNode(Node):
             graph.append((topics.CHASE_IMAGE, Image, q))
         config = RecordingConfig(camera_every_train=p['camera_every_train'],
                                  camera_every_eval=p['camera_every_eval'])
-        return BagRecorder(self, p['bag_dir'], graph, config, continue_bag=p['bag_continue'],
-                           own_thread=True)
+        return BagRecorder(self, p['bag_dir'], graph, config, continue_bag=p['bag_continue'])
 
     # --- episode loop ----------------------------------------------------------------
     def _set_phase(self, phase: Phase) -> None:
