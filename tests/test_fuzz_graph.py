@@ -100,7 +100,7 @@ def test_a_flood_of_bad_and_wrong_messages_changes_no_transition(tmp_path, env):
                         'reward not finite', 'reward out of range', 'reward stale stamp'),
         # Not 'status wrong stamp': the fuzzer's copy of a status (a stamp off the grid) is
         # dropped for that only if it beats the real one to the trainer, a race the trainer
-        # usually wins since its recorder has a thread of its own; test_drops covers it.
+        # usually wins on a quiet machine; test_drops covers the reason itself.
         'curla_trainer': ('status missing fields', 'status not finite', 'status out of range',
                           'status malformed', 'status duplicate', 'status stale step',
                           'status wrong episode'),
