@@ -343,7 +343,9 @@ def parse_value(text: str, annotation):
     if annotation in (int, float, str):
         return annotation(text)
     if isinstance(annotation, type) and issubclass(annotation, enum.Enum):
-        return parse_enum(annotation, text)  # its error is a ValueError naming the valid
+        # checked here, kept as its name: PPOConfig turns it into the member, and the
+        # run's JSON records it as written
+        return parse_enum(annotation, text).value  # its error is a ValueError
     raise ValueError(f'cannot parse a {annotation!r} field')
 
 
@@ -504,8 +506,7 @@ def train_ours(steps: int, seed: int, overrides: dict, out: Path | None,
     settings = config_to_dict(ppo)
     header = {**header, 'settings': {**settings, 'measurement_scale':
                                      list(online.measurement_scale)},
-              'ours_overrides': {k: v.value if isinstance(v, enum.Enum) else v
-                                 for k, v in overrides.items()}}
+              'ours_overrides': overrides}
     header['label'] = setting_label(header)
     recorder = Recorder(out, header)
     done = 0

@@ -123,10 +123,12 @@ def rollouts(monkeypatch):
     return seen
 
 
-def _push(learner, t, done=False):
+def _push(learner, t, done=False, stream=0):
     act = learner.act(_obs(VALUES[t]))
     assert act.value == VALUES[t]  # the forced value function is what act() stores
-    learner.add(_obs(VALUES[t]), act.raw_action, act.log_prob, act.value, REWARDS[t], done)
+    learner.add(_obs(VALUES[t]), act.raw_action, act.log_prob, act.value, REWARDS[t], done,
+                stream=stream)
+    return act
 
 
 def _check(rollout, advantages, returns):
@@ -239,15 +241,15 @@ def test_two_streams_get_gae_each_and_one_update_over_both(rollouts):
     learner = PPOLearner(GAE_CFG, streams=2)
     _value_is_first_input(learner.model)
     for t in range(4):
-        _push_to(learner, 0, t, done=t == 1)
+        _push(learner, t, done=t == 1, stream=0)
         assert not learner.ready()
         if t == 1:
-            _push_to(learner, 1, 0)
-            _push_to(learner, 1, 1)
+            _push(learner, 0, stream=1)
+            _push(learner, 1, stream=1)
             assert learner.cut(8.0, stream=1) is True
         if t == 3:
-            _push_to(learner, 1, 2)
-            _push_to(learner, 1, 3)
+            _push(learner, 2, stream=1)
+            _push(learner, 3, stream=1)
     assert learner.stream_full(0) and learner.stream_full(1) and learner.ready()
     with pytest.raises(CurlaAgentError, match='one last_obs per stream'):
         learner.update([_obs(6.0)])
@@ -265,24 +267,16 @@ def test_two_streams_get_gae_each_and_one_update_over_both(rollouts):
 
 
 @pytest.mark.unit
-def test_one_stream_learner_is_the_single_stream_learner():
-    # streams=1 takes the same path, same weights, same metrics as before streams existed
-    a, b = PPOLearner(GAE_CFG), PPOLearner(GAE_CFG, streams=1)
-    for learner in (a, b):
-        rng = np.random.default_rng(3)
-        for t in range(4):
-            obs = rng.normal(size=7).astype(np.float32)
-            act = learner.act(obs)
-            learner.add(obs, act.raw_action, act.log_prob, act.value, float(t), t == 2)
-    ma, mb = a.update(_obs(1.0)), b.update(_obs(1.0))
-    assert ma == mb
-    for pa, pb in zip(a.model.parameters(), b.model.parameters(), strict=True):
-        torch.testing.assert_close(pa, pb, rtol=0, atol=0)
+def test_the_update_sees_every_stream_transition_as_pushed(rollouts):
+    # stream after stream, each in push order: the samples and log-probs the ratio needs
+    learner = PPOLearner(GAE_CFG, streams=2)
+    _value_is_first_input(learner.model)
+    acts = {k: [_push(learner, t, done=t == 3, stream=k) for t in range(4)] for k in (1, 0)}
+    learner.update()  # both streams ended with a done: nothing to bootstrap
+    [rollout] = rollouts
+    pushed = acts[0] + acts[1]
+    np.testing.assert_array_equal(rollout.actions.numpy(), [a.raw_action for a in pushed])
+    np.testing.assert_array_equal(rollout.log_probs.numpy(),
+                                  np.float32([a.log_prob for a in pushed]))
     with pytest.raises(CurlaAgentError, match='streams must be >= 1'):
         PPOLearner(GAE_CFG, streams=0)
-
-
-def _push_to(learner, stream, t, done=False):
-    act = learner.act(_obs(VALUES[t]))
-    learner.add(_obs(VALUES[t]), act.raw_action, act.log_prob, act.value, REWARDS[t], done,
-                stream=stream)

@@ -170,16 +170,28 @@ class PPOLearner:
         if len(last_obs) != self.streams:
             raise CurlaAgentError(f'update() needs one last_obs per stream ({self.streams}), '
                                   f'got {len(last_obs)}')
-        parts = [self._stream_rollout(k, buf, obs)
-                 for k, (buf, obs) in enumerate(zip(self.buffers, last_obs, strict=True))
-                 if len(buf)]
-        if not parts:
+        filled = [(k, buf, obs)
+                  for k, (buf, obs) in enumerate(zip(self.buffers, last_obs, strict=True))
+                  if len(buf)]
+        if not filled:
             raise CurlaAgentError('update() needs at least one transition; add() some first')
-        values = np.concatenate([part[1] for part in parts])
-        returns = np.concatenate([part[2] for part in parts])
-        rewards = np.concatenate([part[3] for part in parts])
-        rollout = Rollout(*(torch.cat([part[0][i] for part in parts])
-                            for i in range(len(Rollout._fields))))
+        gae = [self._stream_gae(k, buf, obs) for k, buf, obs in filled]
+
+        def stored(name: str) -> np.ndarray:
+            """One buffer field over every filled stream, stream after stream (a copy)."""
+            return np.concatenate([getattr(buf, name)[:len(buf)] for _, buf, _ in filled])
+
+        values = stored('values').astype(np.float64)
+        advantages = np.concatenate([adv for adv, _ in gae])
+        returns = np.concatenate([ret for _, ret in gae])
+        rewards = stored('rewards')
+        rollout = Rollout(
+            obs=torch.from_numpy(stored('obs')),
+            actions=torch.from_numpy(stored('actions')),
+            log_probs=torch.from_numpy(stored('log_probs')),
+            advantages=torch.from_numpy(advantages.astype(np.float32)),
+            returns=torch.from_numpy(returns.astype(np.float32)),
+        )
         metrics = ppo_update(self.model, self.optimizer, rollout, self.config, self.generator)
         self.n_updates += 1
         metrics.update(
@@ -194,8 +206,8 @@ class PPOLearner:
             buf.clear()
         return metrics
 
-    def _stream_rollout(self, stream: int, buf: RolloutBuffer, last_obs):
-        """(Rollout, values, returns, rewards) of one stream's stored transitions."""
+    def _stream_gae(self, stream: int, buf: RolloutBuffer, last_obs):
+        """(advantages, returns) of one stream's stored transitions, float64."""
         n = len(buf)
         last_done = bool(buf.dones[n - 1])
         if last_obs is None and not last_done:
@@ -204,19 +216,8 @@ class PPOLearner:
                 'transition) unless that transition ended its episode'
             )
         last_value = 0.0 if last_done else self.value(last_obs)
-        values = buf.values[:n].astype(np.float64)
-        advantages, returns = compute_gae(
-            buf.rewards[:n], values, buf.dones[:n], last_value,
-            self.config.gamma, self.config.gae_lambda,
-        )
-        rollout = Rollout(
-            obs=torch.from_numpy(buf.obs[:n].copy()),
-            actions=torch.from_numpy(buf.actions[:n].copy()),
-            log_probs=torch.from_numpy(buf.log_probs[:n].copy()),
-            advantages=torch.from_numpy(advantages.astype(np.float32)),
-            returns=torch.from_numpy(returns.astype(np.float32)),
-        )
-        return rollout, values, returns, buf.rewards[:n]
+        return compute_gae(buf.rewards[:n], buf.values[:n].astype(np.float64), buf.dones[:n],
+                           last_value, self.config.gamma, self.config.gae_lambda)
 
     # -- checkpoints ----------------------------------------------------------------------
 
