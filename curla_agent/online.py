@@ -20,6 +20,7 @@ import enum
 import logging
 import math
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
@@ -99,11 +100,15 @@ class StepOutcome(NamedTuple):
     """What one `OnlineAgent.on_step` did."""
 
     action: np.ndarray | None
-    """The step's action; None on a done step."""
+    """The step's action; None on a done step, or while the worker is held (see
+    `OnlineAgent`): its action then comes in a later outcome's `released`."""
     metrics: dict[str, float] | None
     """The update's metrics when this step completed a horizon, else None."""
     warning: str | None
     """Why input was rejected or a transition dropped (also logged), else None."""
+    released: tuple[tuple[int, np.ndarray], ...] = ()
+    """(worker, action) of held workers that the update of this call let go: each is the
+    action of that worker's held step, to be sent with that step's stamp."""
 
 
 class _Pending(NamedTuple):
@@ -113,12 +118,49 @@ class _Pending(NamedTuple):
     value: float
 
 
+@dataclass
+class _Worker:
+    """The step-by-step state of one rollout worker (one lockstep loop)."""
+
+    mode: AgentMode
+    expected: bool | None = None
+    """Evaluation action set at run time (set_mode); None = the policy's own."""
+    pending: _Pending | None = None
+    """The acted-on step whose reward has not come yet."""
+    last_step: int | None = None
+    last_action: np.ndarray | None = None
+    bootstrap_obs: np.ndarray | None = None
+    """The state after the last transition of a full stream (None if it ended an episode)."""
+    held: np.ndarray | None = None
+    """The observation of a step waiting for the update (its stream is full)."""
+    held_since: float = 0.0
+    snapshot: object | None = None
+    """The frozen networks an evaluation acts with (several workers only)."""
+
+
 class OnlineAgent:
-    """Transition bookkeeping around a PPOLearner for a step-by-step (lockstep) caller."""
+    """Transition bookkeeping around a PPOLearner for step-by-step (lockstep) callers.
+
+    One agent acts for `workers` lockstep loops and learns from all of them (SB3's
+    `n_envs`): each worker's transitions go into its own stream of `horizon` transitions
+    with its own GAE, and one update runs over every stream. A training worker whose
+    stream is full is *held*: its step gets no action (`StepOutcome.action` is None) until
+    every other training worker has filled its stream too; the update then runs and the
+    held steps are acted on with the updated policy (`StepOutcome.released`), so every
+    update learns from `workers * horizon` transitions of one policy, as with one worker.
+    A worker in EVAL mode fills nothing, so the others do not wait for it; with several
+    workers it acts with a snapshot of the networks taken when it entered EVAL, so an
+    evaluation episode sees one policy while the others go on learning. A worker that
+    stops stepping (a dead or remote loop) would hold the others for ever:
+    `release_stalled` updates without it once a hold is older than a timeout. With one
+    worker all of this reduces to the single-loop protocol above, step for step.
+    """
 
     def __init__(self, ppo: PPOConfig | None = None, online: OnlineConfig | None = None,
-                 mode: AgentMode = AgentMode.TRAIN, warn=None):
-        self.learner = PPOLearner(ppo)
+                 mode: AgentMode = AgentMode.TRAIN, warn=None, workers: int = 1):
+        if int(workers) < 1:
+            raise ConfigError(f'workers must be >= 1, got {workers}')
+        self.learner = PPOLearner(ppo, streams=int(workers))
         # Where warnings go: the `curla_agent.online` logger unless the caller (a node)
         # passes its own logger's warning function.
         self._warn = warn or _LOG.warning
@@ -129,98 +171,168 @@ class OnlineAgent:
                 f'measurement_scale needs {self.ppo.n_measurements} entries (one per '
                 f'measurement), got {self.online.measurement_scale}'
             )
+        if int(workers) > 1 and self.online.update_at_episode_end:
+            raise ConfigError('update_at_episode_end needs one worker: with several, an '
+                              "update waits for every worker's full horizon")
         self._scale = np.asarray(self.online.measurement_scale, np.float32)
         self._neutral = np.clip(np.zeros(self.ppo.action_dim, np.float32),
                                 self.ppo.action_low, self.ppo.action_high).astype(np.float32)
-        self.mode = mode
-        self._expected: bool | None = None  # evaluation action set at run time (set_mode)
+        self.workers = [_Worker(parse_enum(AgentMode, mode)) for _ in range(int(workers))]
         self.n_episodes = 0
         self.n_dropped = 0
-        self._pending: _Pending | None = None
-        self._last_step: int | None = None
-        self._last_action: np.ndarray | None = None
         self.policy_info: dict = {}
         """Where a loaded policy came from (a policy file's `info`)."""
+
+    @property
+    def mode(self) -> AgentMode:
+        """Worker 0's mode (the only worker's, with one)."""
+        return self.workers[0].mode
 
     # -- the step -------------------------------------------------------------------------
 
     def on_step(self, latent, measurements, reward: float | None, done: bool, step: int,
-                truncated: bool = False) -> StepOutcome:
-        """Consume step `step`: its action (None on a done step), metrics, warning.
+                truncated: bool = False, worker: int = 0, now: float | None = None
+                ) -> StepOutcome:
+        """Consume step `step` of `worker`: its action, metrics, warning, released actions.
 
+        The action is None on a done step or while the worker is held; `released` holds the
+        actions of held workers that this step's update let go. `now` (monotonic seconds,
+        default: the clock) stamps a hold for `release_stalled`.
         Warnings are also logged.
         """
-        outcome = self._step(latent, measurements, reward, bool(done), int(step),
-                             bool(truncated))
+        outcome = self._step(self.workers[worker], int(worker), latent, measurements, reward,
+                             bool(done), int(step), bool(truncated),
+                             time.monotonic() if now is None else float(now))
         if outcome.warning:
             self._warn(outcome.warning)
         return outcome
 
-    def _step(self, latent, measurements, reward, done, step, truncated) -> StepOutcome:
+    def _step(self, wk: _Worker, k: int, latent, measurements, reward, done, step, truncated,
+              now) -> StepOutcome:
         obs, obs_problem = self._observation(latent, measurements)
         reward_ok = reward is not None and math.isfinite(float(reward))
         warning = None
 
-        if step == self._last_step and not done and self._last_action is not None:
-            return StepOutcome(self._last_action, None,
+        if step == wk.last_step and not done and wk.last_action is not None:
+            return StepOutcome(wk.last_action, None,
                                f'step {step} repeated; resent its action, recorded nothing')
+        if wk.held is not None:
+            # The held step was never answered: the loop moved on without it (a reset).
+            warning = f'worker {k}: step {step} arrived while step {wk.last_step} was held'
+            wk.held = None
 
         if step == 0:
             self.n_episodes += 1
-            if self._pending is not None:
-                warning = f'a new episode started without a done after step {self._last_step}'
-                self._drop_pending()
-        elif self._last_step is None or step != self._last_step + 1:
-            if self._pending is not None:
-                expected = None if self._last_step is None else self._last_step + 1
+            if wk.pending is not None:
+                warning = f'a new episode started without a done after step {wk.last_step}'
+                self._drop_pending(wk, k)
+        elif wk.last_step is None or step != wk.last_step + 1:
+            if wk.pending is not None:
+                expected = None if wk.last_step is None else wk.last_step + 1
                 warning = f'step {step} arrived, expected {expected}'
-                self._drop_pending()
+                self._drop_pending(wk, k)
 
-        metrics = None
-        if self._pending is not None and step > 0:
+        metrics, released = None, ()
+        if wk.pending is not None and step > 0:
             if not reward_ok:
                 warning = f'step {step}: reward missing or not finite ({reward!r})'
-                self._drop_pending()
+                self._drop_pending(wk, k)
             elif obs_problem and not (done and not truncated):
                 warning = f'step {step}: {obs_problem}'
-                self._drop_pending()
+                self._drop_pending(wk, k)
             else:
-                metrics = self._complete(obs, float(reward), done, truncated)
+                metrics, released = self._complete(wk, k, obs, float(reward), done, truncated)
         elif obs_problem:
             warning = f'step {step}: {obs_problem}'
 
-        self._last_step = step
+        wk.last_step = step
         if done:
-            self._last_action = None
-            return StepOutcome(None, metrics, warning)
+            wk.last_action = None
+            return StepOutcome(None, metrics, warning, released)
         if obs_problem:
             # Keep the lockstep loop moving with a neutral action, but learn nothing from it.
-            self._last_action = self._neutral.copy()
-            return StepOutcome(self._last_action, metrics,
-                               f'{warning}; sent a neutral action, recorded nothing')
-        act = self.learner.act(obs, deterministic=self.mode is AgentMode.EVAL,
-                               expected=self._expected)
-        if self.mode is AgentMode.TRAIN:
-            self._pending = _Pending(obs, act.raw_action, act.log_prob, act.value)
-        self._last_action = act.action
-        return StepOutcome(act.action, metrics, warning)
+            wk.last_action = self._neutral.copy()
+            return StepOutcome(wk.last_action, metrics,
+                               f'{warning}; sent a neutral action, recorded nothing', released)
+        if wk.mode is AgentMode.TRAIN and self.learner.stream_full(k):
+            wk.held, wk.held_since, wk.last_action = obs, now, None
+            return StepOutcome(None, metrics, warning, released)
+        return StepOutcome(self._act(wk, k, obs), metrics, warning, released)
 
-    def _complete(self, obs, reward, done, truncated) -> dict[str, float] | None:
-        pending = self._pending
-        self._pending = None
+    def _act(self, wk: _Worker, k: int, obs: np.ndarray) -> np.ndarray:
+        evaluation = wk.mode is AgentMode.EVAL
+        act = self.learner.act(obs, deterministic=evaluation, expected=wk.expected,
+                               model=wk.snapshot if evaluation else None)
+        if not evaluation:
+            wk.pending = _Pending(obs, act.raw_action, act.log_prob, act.value)
+        wk.last_action = act.action
+        return act.action
+
+    def _complete(self, wk: _Worker, k: int, obs, reward, done, truncated):
+        pending = wk.pending
+        wk.pending = None
         if done and truncated:
             reward += self.ppo.gamma * self.learner.value(obs)
         self.learner.add(pending.obs, pending.raw_action, pending.log_prob, pending.value,
-                         reward, done)
-        if self.learner.ready() or (done and self.online.update_at_episode_end):
-            return self.learner.update(None if done else obs)
-        return None
+                         reward, done, stream=k)
+        if len(self.workers) == 1:
+            if self.learner.ready() or (done and self.online.update_at_episode_end):
+                return self.learner.update(None if done else obs), ()
+            return None, ()
+        if self.learner.stream_full(k):
+            wk.bootstrap_obs = None if done else obs
+        return self._update_if_ready()
 
-    def _drop_pending(self) -> None:
+    def _update_if_ready(self, force: bool = False):
+        """Update once every training worker's stream is full; act on the held steps.
+
+        `force` updates on whatever the streams hold. Returns (metrics or None, released).
+        """
+        training = [k for k, wk in enumerate(self.workers) if wk.mode is AgentMode.TRAIN]
+        full = [self.learner.stream_full(k) for k in range(len(self.workers))]
+        if not any(full) or not (force or all(full[k] for k in training)):
+            return None, ()
+        if force:
+            for k in training:
+                wk = self.workers[k]
+                if not full[k] and wk.pending is not None:
+                    self._drop_pending(wk, k)  # ends its partial stream, bootstrapped
+        metrics = self.learner.update([wk.bootstrap_obs if full[k] else None
+                                       for k, wk in enumerate(self.workers)])
+        released = []
+        for k, wk in enumerate(self.workers):
+            wk.bootstrap_obs = None
+            if wk.held is not None:
+                obs, wk.held = wk.held, None
+                released.append((k, self._act(wk, k, obs)))
+        return metrics, tuple(released)
+
+    def release_stalled(self, timeout_s: float, now: float | None = None) -> StepOutcome:
+        """Update without the workers that keep the others held for over `timeout_s`.
+
+        For a caller's timer: a held worker waits for every other training worker to fill
+        its stream, and a loop that stopped (a dead node, a lost remote host) never will.
+        Their partial streams join the update, cut at their last transition; the held
+        steps are released. Returns the update's metrics and released actions, if any.
+        """
+        now = time.monotonic() if now is None else float(now)
+        oldest = min((wk.held_since for wk in self.workers if wk.held is not None),
+                     default=None)
+        if oldest is None or now - oldest < timeout_s:
+            return StepOutcome(None, None, None)
+        waiting = [k for k, wk in enumerate(self.workers) if wk.mode is AgentMode.TRAIN
+                   and wk.held is None and not self.learner.stream_full(k)]
+        warning = (f'updating without worker(s) {waiting}: held workers waited '
+                   f'{now - oldest:.1f} s for their steps')
+        self._warn(warning)
+        metrics, released = self._update_if_ready(force=True)
+        return StepOutcome(None, metrics, warning, released)
+
+    def _drop_pending(self, wk: _Worker, k: int) -> None:
         # The pending action's reward will never be known: the transition stored before it
         # ends at the pending state, so cut the chain there with V(pending state).
-        self.learner.cut(self._pending.value)
-        self._pending = None
+        self.learner.cut(wk.pending.value, stream=k)
+        wk.pending = None
         self.n_dropped += 1
 
     def _observation(self, latent, measurements) -> tuple[np.ndarray | None, str | None]:
@@ -236,26 +348,48 @@ class OnlineAgent:
 
     # -- mode and persistence -------------------------------------------------------------
 
-    def set_mode(self, mode: AgentMode | str, eval_action: str | None = None) -> None:
-        """Switch TRAIN / EVAL; an unfinished transition is dropped (its chain is cut).
+    def set_mode(self, mode: AgentMode | str, eval_action: str | None = None,
+                 worker: int = 0) -> StepOutcome:
+        """Switch a worker TRAIN / EVAL; its unfinished transition is dropped (chain cut).
 
         `eval_action` says how EVAL acts until the next `set_mode`: 'expected' (E[clip(a)])
         or 'mean' (clip(mean), the paper's greedy action); None or '' = the policy's own
         `eval_expected_action`. It changes nothing a checkpoint or policy file holds.
+        With several workers a worker entering EVAL acts with a snapshot of the networks
+        as they are now, and the others no longer wait for its stream; a worker leaving
+        TRAIN may so complete an update, whose metrics and released actions are returned.
         """
         mode = parse_enum(AgentMode, mode)
         if eval_action not in EVAL_ACTIONS + ('', None):
             valid = ', '.join(repr(a) for a in EVAL_ACTIONS)
             raise ConfigError(f'unknown evaluation action {eval_action!r}; valid: {valid}')
-        if mode is not self.mode and self._pending is not None:
-            self._drop_pending()
-        self.mode = mode
-        self._expected = None if not eval_action else eval_action == 'expected'
+        wk = self.workers[worker]
+        if mode is not wk.mode and wk.pending is not None:
+            self._drop_pending(wk, worker)
+        if wk.held is not None:
+            self._warn(f'worker {worker}: mode set while a step was held; it gets no action')
+            wk.held = None
+        if mode is AgentMode.EVAL and len(self.workers) > 1 and (
+                wk.mode is not mode or wk.snapshot is None):
+            wk.snapshot = self.learner.snapshot()
+        elif mode is AgentMode.TRAIN:
+            wk.snapshot = None
+        wk.mode = mode
+        wk.expected = None if not eval_action else eval_action == 'expected'
+        if len(self.workers) == 1:
+            return StepOutcome(None, None, None)
+        metrics, released = self._update_if_ready()
+        return StepOutcome(None, metrics, None, released)
 
     @property
     def eval_action(self) -> str:
-        """How EVAL acts now: 'expected' (E[clip(a)]) or 'mean' (clip(mean))."""
-        expected = self.ppo.eval_expected_action if self._expected is None else self._expected
+        """How worker 0's EVAL acts now: 'expected' (E[clip(a)]) or 'mean' (clip(mean))."""
+        return self.eval_action_of(0)
+
+    def eval_action_of(self, worker: int) -> str:
+        """How a worker's EVAL acts now: 'expected' (E[clip(a)]) or 'mean' (clip(mean))."""
+        chosen = self.workers[worker].expected
+        expected = self.ppo.eval_expected_action if chosen is None else chosen
         return 'expected' if expected else 'mean'
 
     def save(self, path: str | os.PathLike):
@@ -291,9 +425,7 @@ class OnlineAgent:
         extra = self.learner.load(path)
         self.n_episodes = int(extra.get('n_episodes', 0))
         self.n_dropped = int(extra.get('n_dropped', 0))
-        self._pending = None
-        self._last_step = None
-        self._last_action = None
+        self.workers = [_Worker(wk.mode, wk.expected) for wk in self.workers]
 
 
 def read_policy(path: str | os.PathLike) -> dict:

@@ -38,7 +38,7 @@ def test_step0_reward_ignored_and_reward_k_closes_transition_k_minus_1():
 def test_done_produces_no_action_and_marks_terminal():
     a = agent()
     a.on_step(LAT, MEAS, 0.0, False, 0)
-    assert a.on_step(LAT, MEAS, -10.0, True, 1) == (None, None, None)
+    assert a.on_step(LAT, MEAS, -10.0, True, 1) == (None, None, None, ())
     buf = a.learner.buffer
     assert len(buf) == 1 and buf.rewards[0] == -10.0 and buf.dones[0] == 1
     # next episode: a clean start, no warning
@@ -64,7 +64,7 @@ def test_horizon_triggers_update_before_acting():
         assert a.on_step(LAT, MEAS, 1.0, False, k).metrics is None
     outcome = a.on_step(LAT, MEAS, 1.0, False, 5)  # 5th transition completes the horizon
     assert outcome.metrics is not None and a.learner.n_updates == 1
-    assert len(a.learner.buffer) == 0 and a._pending is not None
+    assert len(a.learner.buffer) == 0 and a.workers[0].pending is not None
 
 
 @pytest.mark.unit
@@ -80,10 +80,10 @@ def test_nan_latent_warns_sends_neutral_and_records_nothing(caplog):
     assert 'NaN' in outcome.warning and 'NaN' in caplog.text
     buf = a.learner.buffer
     # the transition into the NaN step was dropped; the one before is cut with a bootstrap
-    assert len(buf) == 1 and buf.dones[0] == 1 and a._pending is None
+    assert len(buf) == 1 and buf.dones[0] == 1 and a.workers[0].pending is None
     # the next good step starts fresh: no transition yet, one pending
     outcome = a.on_step(LAT, MEAS, 1.0, False, 3)
-    assert len(buf) == 1 and a._pending is not None and outcome.warning is None
+    assert len(buf) == 1 and a.workers[0].pending is not None and outcome.warning is None
 
 
 @pytest.mark.unit
@@ -133,7 +133,7 @@ def test_mode_switch_and_names():
     a.on_step(LAT, MEAS, 0.0, False, 0)
     a.on_step(LAT, MEAS, 1.0, False, 1)
     a.set_mode('eval')
-    assert a._pending is None and a.learner.buffer.dones[0] == 1
+    assert a.workers[0].pending is None and a.learner.buffer.dones[0] == 1
     with pytest.raises(ConfigError, match="AgentMode: unknown value 'explore'; valid: 'train'"):
         a.set_mode('explore')
     with pytest.raises(ConfigError, match='measurement_scale'):
@@ -189,3 +189,119 @@ def test_join_expire_hands_back_steps_without_reward():
     assert len(j) == 1  # stamp 6 has waited only 0.9 s
     assert j.expire(now=1.3) == [] and len(j) == 0  # stale and unusable: discarded
     assert j.n_discarded == 1
+
+
+# -- several workers (one agent acting for N lockstep loops) ------------------------------
+
+def workers_agent(n=2, **kw):
+    return OnlineAgent(dataclasses.replace(TINY, **kw), workers=n)
+
+
+def run_steps(a, worker, steps, first=0, now=0.0):
+    """Step `worker` through `steps` consecutive steps from `first`; the last outcome."""
+    out = None
+    for step in range(first, first + steps):
+        out = a.on_step(LAT, MEAS, 1.0, False, step, worker=worker, now=now)
+    return out
+
+
+@pytest.mark.unit
+def test_full_worker_is_held_until_every_training_worker_fills_its_horizon():
+    a = workers_agent(2)  # horizon 5
+    out = run_steps(a, 0, 6)  # step 5 completes worker 0's 5th transition: stream full
+    assert out.action is None and out.metrics is None and a.learner.n_updates == 0
+    assert a.learner.stream_full(0) and not a.learner.stream_full(1)
+    out = run_steps(a, 1, 5)
+    assert out.action is not None and a.learner.n_updates == 0  # 4 transitions stored
+    out = run_steps(a, 1, 1, first=5)
+    # worker 1's 5th transition completes the round: one update over both streams, and
+    # the held step of worker 0 is acted on with the updated policy
+    assert a.learner.n_updates == 1 and out.metrics['rollout_len'] == 10
+    assert out.action is not None
+    assert [k for k, _ in out.released] == [0] and out.released[0][1].shape == (2,)
+    assert len(a.learner.buffers[0]) == 0 and len(a.learner.buffers[1]) == 0
+    # both workers hold an action in flight: their next steps store transitions again
+    a.on_step(LAT, MEAS, 1.0, False, 6, worker=0)
+    a.on_step(LAT, MEAS, 1.0, False, 6, worker=1)
+    assert len(a.learner.buffers[0]) == 1 and len(a.learner.buffers[1]) == 1
+
+
+@pytest.mark.unit
+def test_a_held_step_is_never_acted_on_twice_and_a_reset_abandons_it():
+    a = workers_agent(2)
+    assert run_steps(a, 0, 6).action is None
+    # the same step again (a resent message) while held: still nothing to send
+    assert a.on_step(LAT, MEAS, 1.0, False, 5, worker=0).action is None
+    # the trainer gave up on the loop and reset it: step 0 of a new episode, still full
+    out = a.on_step(LAT, MEAS, 0.0, False, 0, worker=0)
+    assert out.action is None and 'held' in out.warning
+    out = run_steps(a, 1, 6)
+    assert a.learner.n_updates == 1 and [k for k, _ in out.released] == [0]
+
+
+@pytest.mark.unit
+def test_evaluating_worker_does_not_hold_the_others_and_acts_with_a_frozen_policy():
+    a = workers_agent(2, lr=1e-2)
+    run_steps(a, 0, 3)
+    a.set_mode(AgentMode.EVAL, worker=1)
+    before = a.on_step(LAT, MEAS, 0.0, False, 0, worker=1).action
+    # worker 0 alone fills its horizon: the update runs at once, nobody is held
+    out = run_steps(a, 0, 3, first=3)
+    assert a.learner.n_updates == 1 and out.action is not None
+    live = a.learner.act(np.concatenate([LAT, MEAS * a._scale]), deterministic=True)
+    frozen = a.on_step(LAT, MEAS, 0.0, False, 1, worker=1).action
+    np.testing.assert_array_equal(frozen, before)  # the snapshot taken on entering EVAL
+    assert not np.array_equal(live.action, before)  # while the networks did learn
+    assert len(a.learner.buffers[1]) == 0  # evaluation stores nothing
+
+
+@pytest.mark.unit
+def test_a_worker_leaving_training_lets_the_held_ones_go():
+    a = workers_agent(2)
+    assert run_steps(a, 0, 6).action is None
+    run_steps(a, 1, 3)  # worker 1 has 2 transitions and one in flight
+    out = a.set_mode(AgentMode.EVAL, worker=1)
+    # its transition in flight is dropped (the chain cut), its 2 transitions join the update
+    assert a.learner.n_updates == 1 and out.metrics['rollout_len'] == 7
+    assert [k for k, _ in out.released] == [0] and a.n_dropped == 1
+
+
+@pytest.mark.unit
+def test_release_stalled_updates_without_a_worker_that_stopped():
+    a = workers_agent(3)
+    assert run_steps(a, 0, 6, now=100.0).action is None
+    assert run_steps(a, 1, 6, now=101.0).action is None
+    run_steps(a, 2, 2, now=101.0)  # then worker 2's loop goes silent
+    assert a.release_stalled(5.0, now=104.0) == (None, None, None, ())
+    out = a.release_stalled(5.0, now=105.5)
+    assert a.learner.n_updates == 1 and out.metrics['rollout_len'] == 11
+    assert sorted(k for k, _ in out.released) == [0, 1] and '[2]' in out.warning
+    # worker 2 comes back: its in-flight transition was dropped, so it simply goes on
+    out = a.on_step(LAT, MEAS, 1.0, False, 2, worker=2)
+    assert out.action is not None and out.warning is None and len(a.learner.buffers[2]) == 0
+
+
+@pytest.mark.unit
+def test_update_at_episode_end_is_refused_with_several_workers():
+    with pytest.raises(ConfigError, match='one worker'):
+        OnlineAgent(TINY, OnlineConfig(update_at_episode_end=True), workers=2)
+    with pytest.raises(ConfigError, match='workers must be >= 1'):
+        OnlineAgent(TINY, workers=0)
+
+
+@pytest.mark.unit
+def test_a_training_worker_beside_an_evaluating_one_learns_as_a_lone_agent():
+    # The evaluating worker draws no noise and stores nothing, so worker 0's actions and
+    # updates must be those of a one-worker agent on the same seed, step for step.
+    lone, pair = agent(), workers_agent(2)
+    pair.set_mode(AgentMode.EVAL, worker=1)
+    for step in range(17):
+        x = lone.on_step(LAT, MEAS, 0.5, False, step)
+        y = pair.on_step(LAT, MEAS, 0.5, False, step, worker=0)
+        pair.on_step(LAT, MEAS, 0.0, False, step, worker=1)
+        np.testing.assert_array_equal(x.action, y.action)
+        assert (x.metrics is None) == (y.metrics is None)
+    assert lone.learner.n_updates == pair.learner.n_updates == 3
+    for p, q in zip(lone.learner.model.parameters(), pair.learner.model.parameters(),
+                    strict=True):
+        torch.testing.assert_close(p, q, rtol=0, atol=0)

@@ -1,5 +1,6 @@
 """The PPO learner with a push API: `add`, `ready`, `update`. It never steps an env."""
 
+import copy
 import os
 from typing import NamedTuple
 
@@ -83,20 +84,25 @@ class PPOLearner:
     # -- acting ---------------------------------------------------------------------------
 
     def act(self, obs: np.ndarray, deterministic: bool = False,
-            expected: bool | None = None) -> Act:
+            expected: bool | None = None, model: ActorCritic | None = None) -> Act:
         """Sample a raw action ~ N(mean, std), or take the evaluation action, for one obs.
 
         `expected` picks the evaluation action for this call: E[clip(a)] (True) or
         clip(mean) (False); None = `config.eval_expected_action`. It changes nothing a
         checkpoint holds, and nothing for the squashed distribution (tanh(mean) either way).
+        `model` acts in place of the learner's own networks for a deterministic action (a
+        `snapshot()` of them, so an evaluation sees one fixed policy while others learn).
         """
+        if model is not None and not deterministic:
+            raise CurlaAgentError('act(model=...) takes deterministic actions only')
+        model = model or self.model
         with torch.inference_mode():
             x = torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1)
-            mean = self.model.mean(x)[0]
-            value = float(self.model.value(x)[0])
+            mean = model.mean(x)[0]
+            value = float(model.value(x)[0])
             if deterministic:
                 raw, log_prob = mean, float('nan')
-                action = self._eval_action(mean, expected)
+                action = self._eval_action(mean, expected, model)
             else:
                 noise = torch.randn(mean.shape, generator=self.generator)
                 log_std = self.model.log_std
@@ -109,16 +115,23 @@ class PPOLearner:
             return Act(action.numpy().astype(np.float32), raw.numpy().astype(np.float32),
                        log_prob, value)
 
-    def _eval_action(self, mean: torch.Tensor, expected: bool | None = None) -> torch.Tensor:
+    def _eval_action(self, mean: torch.Tensor, expected: bool | None,
+                     model: ActorCritic) -> torch.Tensor:
         """The deterministic action for the Gaussian mean over raw actions (see PPOConfig)."""
-        if self.model.squashed:
-            return self.model.to_box(mean)  # tanh(mu): the median of the sampled actions
+        if model.squashed:
+            return model.to_box(mean)  # tanh(mu): the median of the sampled actions
         if expected is None:
             expected = self.config.eval_expected_action
         if expected:
-            return expected_clipped_action(mean, self.model.log_std.exp(), self._low_t,
+            return expected_clipped_action(mean, model.log_std.exp(), self._low_t,
                                            self._high_t)
         return torch.clamp(mean, self._low_t, self._high_t)
+
+    def snapshot(self) -> ActorCritic:
+        """A frozen copy of the networks as they are now (for `act(model=...)`)."""
+        frozen = copy.deepcopy(self.model)
+        frozen.requires_grad_(False)
+        return frozen
 
     def value(self, obs: np.ndarray) -> float:
         """V(obs) under the current value function."""
