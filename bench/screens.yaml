@@ -1,0 +1,11 @@
+# Learning screens (docs/results/learning.md): each arm overrides curla.yaml's agent and
+# trainer sections; everything else is the shipped configuration. `bench/screen.py` runs an
+# arm in-process over seeds and keeps its metrics under docs/results/learning/<arm>/.
+default: {}
+sb3param:
+  # SB3's and CleanRL's parameterisation: an unbounded linear mean (the env gets clip(a)),
+  # orthogonal init; the throttle starts near 0 instead of 0.5.
+  curla_agent: {action_distribution: linear, weight_init: orthogonal}
+beta:
+  # A Beta policy on the action box (Chou et al. 2017): no mass outside it, so no clipping.
+  curla_agent: {action_distribution: beta, weight_init: orthogonal}
