@@ -586,7 +586,11 @@ def table_json(table: dict) -> dict:
 
 
 def _fmt(value: float | None, fmt: str) -> str:
-    return '-' if value is None else format(value, fmt)
+    """`value` in `fmt`, '-' for None; a value that rounds to zero prints unsigned."""
+    if value is None:
+        return '-'
+    text = format(value, fmt)
+    return text[1:] if text.startswith('-') and float(text) == 0.0 else text
 
 
 def _missing(key: str) -> str:
@@ -598,7 +602,7 @@ def _cell(stat: Stat, fmt: str, missing: str = '-') -> str:
     """'0.31 [0.20, 0.40]', with 'k/n seeds' when some seeds have no value."""
     if stat.mean is None:
         return missing
-    text = f'{format(stat.mean, fmt)} [{format(stat.ci[0], fmt)}, {format(stat.ci[1], fmt)}]'
+    text = f'{_fmt(stat.mean, fmt)} [{_fmt(stat.ci[0], fmt)}, {_fmt(stat.ci[1], fmt)}]'
     if stat.n < len(stat.values):
         text += f' ({stat.n}/{len(stat.values)} seeds)'
     return text
@@ -668,7 +672,7 @@ def markdown(table: dict) -> str:
                 ci = ('-' if stat.ci is None
                       else f'[{_fmt(stat.ci[0], fig.fmt)}, {_fmt(stat.ci[1], fig.fmt)}]')
                 per_seed = ', '.join(
-                    f'{s}: {_missing(fig.key) if v is None else format(v, fig.fmt)}'
+                    f'{s}: {_missing(fig.key) if v is None else _fmt(v, fig.fmt)}'
                     for s, v in sorted(stat.values.items()))
                 lines.append(
                     f'| {fig.title} | {AGENT_TITLES.get(agent, agent)} | '

@@ -260,3 +260,10 @@ def test_without_a_round_in_the_last_tenth_the_last_round_stands_for_the_end(tmp
     assert figs['eval_laps_mean'] == pytest.approx(1.0)       # round 2 (i = 5), not 0.4
     assert figs['eval_laps_expected'] == pytest.approx(1.5)
     assert figs['eval_kmh_expected'] == 50.0
+
+
+@pytest.mark.unit
+def test_a_figure_that_rounds_to_zero_prints_without_a_sign():
+    # laps can be a hair below 0 (a car that rolled back at the start): '-0.000' misleads
+    assert study._fmt(-1e-9, '.3f') == '0.000' and study._fmt(-0.0004, '.3f') == '0.000'
+    assert study._fmt(-0.0006, '.3f') == '-0.001' and study._fmt(None, '.3f') == '-'
