@@ -400,7 +400,7 @@ class OnlineAgent:
 
     @classmethod
     def from_file(cls, path: str | os.PathLike, mode: AgentMode = AgentMode.EVAL,
-                  warn=None, **ppo_overrides) -> 'OnlineAgent':
+                  warn=None, workers: int = 1, **ppo_overrides) -> 'OnlineAgent':
         """An agent built from a checkpoint or a shipped policy file, with its weights.
 
         The file's own PPO and observation settings build the networks (a checkpoint of
@@ -411,7 +411,7 @@ class OnlineAgent:
         state = read_policy(path)
         ppo = dataclasses.replace(config_from_dict(PPOConfig, state['config']), **ppo_overrides)
         online = config_from_dict(OnlineConfig, state.get('online') or {})
-        agent = cls(ppo, online, mode, warn=warn)
+        agent = cls(ppo, online, mode, warn=warn, workers=workers)
         try:
             agent.learner.model.load_state_dict(
                 {k: v.float() for k, v in state['model'].items()})

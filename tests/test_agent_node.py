@@ -169,3 +169,40 @@ def test_missing_reward_times_out_and_acts(graph):
     assert ns_from_stamp(got['control'][-1].header.stamp) == 20
     assert agent.agent.n_dropped == 1  # the transition into step 1: 'reward missing'
     assert len(agent.agent.learner.buffer) == 0
+
+
+@pytest.mark.node
+def test_two_workers_get_controls_on_their_own_topics_and_a_held_step_is_answered_late(ros):
+    agent = ros.add(AgentNode(context=ros.context, parameter_overrides=[
+        Parameter('horizon', value=2), Parameter('batch_size', value=2),
+        Parameter('workers', value=2), Parameter('hold_timeout_s', value=30.0),
+    ]))
+    peer = ros.node('peer')
+    got = {0: [], 1: []}
+    pubs = {}
+    for k in (0, 1):
+        ns = topics.worker_namespace(k, 2)
+        peer.create_subscription(JointState, topics.scoped(topics.CONTROL, ns),
+                                 lambda m, k=k: got[k].append(m), LOCKSTEP_QOS)
+        pubs[k] = {part: peer.create_publisher(msg_type, topics.scoped(name, ns), LOCKSTEP_QOS)
+                   for part, msg_type, name in (('latent', Image, topics.LATENT),
+                                                ('status', JointState, topics.STATUS),
+                                                ('reward', JointState, topics.REWARD))}
+    ros.spin_until(lambda: all(p.get_subscription_count() > 0
+                               for k in pubs for p in pubs[k].values()))
+    assert agent.get_parameter('workers').value == 2
+    # worker 0: steps 0, 1 answered; step 2 completes its horizon of 2 -> held, no control
+    for step in range(3):
+        send(pubs[0], 100 + step, step, reward=1.0)
+        if step < 2:
+            assert ros.spin_until(lambda step=step: len(got[0]) == step + 1)
+    ros.spin_for(0.4)
+    assert len(got[0]) == 2 and got[1] == [] and agent.agent.learner.n_updates == 0
+    # worker 1 fills its horizon: one update, then worker 0's held step 2 gets its control
+    for step in range(3):
+        send(pubs[1], 200 + step, step, reward=1.0)
+        assert ros.spin_until(lambda step=step: len(got[1]) == step + 1)
+    assert ros.spin_until(lambda: len(got[0]) == 3)
+    assert agent.agent.learner.n_updates == 1
+    assert ns_from_stamp(got[0][-1].header.stamp) == 102  # the held step's own stamp
+    assert [ns_from_stamp(m.header.stamp) for m in got[1]] == [200, 201, 202]

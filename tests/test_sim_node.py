@@ -130,3 +130,29 @@ def test_free_run_steps_on_its_timer_with_the_latest_control(graph):
     stamps = [ns_from_stamp(m.header.stamp) for m in got['status']]
     assert all(b - a == 50_000_000 for a, b in zip(stamps[1:], stamps[2:], strict=False))
     assert values_of(got['status'][-1])['throttle'] == 1.0  # the latest control is applied
+
+
+def test_a_worker_under_a_namespace_has_its_own_topics_and_reset(ros):
+    from curla_agent.ros.encoder_node import EncoderNode
+    from curla_sim.ros.sim_node import SimNode
+
+    ros.add(SimNode(context=ros.context, namespace='/w1'))
+    ros.add(EncoderNode(context=ros.context, namespace='/w1'))
+    probe = ros.node('probe')
+    got = {'root': [], 'latent': [], 'status': []}
+    probe.create_subscription(Image, topics.IMAGE, got['root'].append, LOCKSTEP_QOS)
+    probe.create_subscription(Image, '/w1' + topics.LATENT, got['latent'].append, LOCKSTEP_QOS)
+    probe.create_subscription(JointState, '/w1' + topics.STATUS, got['status'].append,
+                              LOCKSTEP_QOS)
+    client = probe.create_client(Trigger, '/w1' + topics.SIM_RESET)
+    assert client.wait_for_service(timeout_sec=5.0)
+    fut = client.call_async(Trigger.Request())
+    assert ros.spin_until(fut.done) and fut.result().success
+    # the worker's sim -> its encoder -> its latent, all under /w1; nothing at the root
+    assert ros.spin_until(lambda: got['latent'] and got['status'], 10.0)
+    assert ns_from_stamp(got['latent'][0].header.stamp) == ns_from_stamp(
+        got['status'][0].header.stamp)
+    assert got['root'] == []
+    with pytest.raises(ValueError, match='not a per-worker name'):
+        topics.scoped(topics.EPISODE, '/w1')
+    assert topics.worker_namespace(0, 1) == '' and topics.worker_namespace(2, 3) == '/w2'

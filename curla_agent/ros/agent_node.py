@@ -12,6 +12,7 @@ after `reward_timeout_s` only when it is the step that follows the last one acte
 no other step completed meanwhile (otherwise it is not the loop's step).
 """
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -57,7 +58,7 @@ MEASUREMENTS = ('steer', 'throttle', 'speed_mps')
 CHECKPOINT_NAME = 'agent.pt'
 JOIN_CAPACITY = 64
 """Pending stamps the join keeps (a flood of foreign stamps evicts the newest first)."""
-FIXED_PARAMS = PPO_PARAMS + ('speed_scale', 'policy_file', 'load_on_start')
+FIXED_PARAMS = PPO_PARAMS + ('speed_scale', 'policy_file', 'load_on_start', 'workers')
 """Parameters that only act when the agent is built."""
 
 
@@ -82,9 +83,31 @@ class AgentNodeParams:
     """How long a step waits for its reward before it is acted on without it."""
     speed_scale: float = OnlineConfig.measurement_scale[2]
     """Multiplier of the speed measurement (m/s) in the policy input: 1 / v_max."""
+    workers: int = 1
+    """Rollout workers to act for: 1 = today's topics; N > 1 = the loops under /w0 ... /wN-1,
+    one PPO stream each. `mode` and `eval_action` then switch worker 0 (the one that
+    evaluates); the others train."""
+    hold_timeout_s: float = 10.0
+    """With several workers: how long a worker held for the update waits for a silent one
+    before the update runs without it (a dead or lost worker)."""
 
     def __post_init__(self):
         coerce_fields(self)
+
+
+class _WorkerIO:
+    """One worker's side of the node: its join of step parts and its control publisher."""
+
+    def __init__(self, node: 'AgentNode', namespace: str, timeout_s: float):
+        self.namespace = namespace
+        self.join = StampJoin(('latent', 'status', 'reward'), capacity=JOIN_CAPACITY,
+                              timeout_s=timeout_s, partial_ok=('latent', 'status'))
+        self.expect_step: int | None = None
+        """The step after the last one acted on."""
+        self.held_stamp = None
+        """The stamp of the step the agent holds for the update (its control comes later)."""
+        self.control_pub = lean_publisher(node, JointState,
+                                          topics.scoped(topics.CONTROL, namespace))
 
 
 class AgentNode(Node):
@@ -94,28 +117,33 @@ class AgentNode(Node):
         super().__init__('curla_agent', **kwargs)
         p = config_from_node(self, AgentNodeParams)
         learning = declare_config(self, PPOConfig, names=PPO_PARAMS)
+        if p.workers < 1:
+            raise CurlaAgentError(f'workers must be >= 1, got {p.workers}')
         if p.policy_file:
             self.agent = OnlineAgent.from_file(p.policy_file, p.mode,
-                                               warn=self.get_logger().warning)
+                                               warn=self.get_logger().warning,
+                                               workers=p.workers)
         else:
             ppo, online = agent_configs({**learning, 'speed_scale': p.speed_scale})
-            self.agent = OnlineAgent(ppo, online, p.mode, warn=self.get_logger().warning)
+            self.agent = OnlineAgent(ppo, online, p.mode, warn=self.get_logger().warning,
+                                     workers=p.workers)
         ppo = self.agent.ppo
-        problem = seconds_problem('reward_timeout_s', p.reward_timeout_s)
-        if problem:
-            raise CurlaAgentError(problem)
-        self.join = StampJoin(('latent', 'status', 'reward'), capacity=JOIN_CAPACITY,
-                              timeout_s=p.reward_timeout_s, partial_ok=('latent', 'status'))
+        for name in ('reward_timeout_s', 'hold_timeout_s'):
+            problem = seconds_problem(name, getattr(p, name))
+            if problem:
+                raise CurlaAgentError(problem)
         self.drops = DropCounter()
-        self._expect_step: int | None = None  # the step after the last one acted on
         self._writer = None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-
-        self.control_pub = lean_publisher(self, JointState, topics.CONTROL)
+        self.workers = [_WorkerIO(self, topics.worker_namespace(k, p.workers),
+                                  p.reward_timeout_s) for k in range(p.workers)]
         self.metrics_pub = self.create_publisher(JointState, topics.AGENT_METRICS, 10)
-        lean_subscription(self, Image, topics.LATENT, self._on_latent)
-        lean_subscription(self, JointState, topics.STATUS, self._on_status)
-        lean_subscription(self, JointState, topics.REWARD, self._on_reward)
+        for k, io in enumerate(self.workers):
+            for msg_type, name, handler in ((Image, topics.LATENT, self._on_latent),
+                                            (JointState, topics.STATUS, self._on_status),
+                                            (JointState, topics.REWARD, self._on_reward)):
+                lean_subscription(self, msg_type, topics.scoped(name, io.namespace),
+                                  functools.partial(handler, k))
         self.create_service(Trigger, topics.AGENT_SAVE, self._on_save)
         self.create_service(Trigger, topics.AGENT_LOAD, self._on_load)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -125,69 +153,79 @@ class AgentNode(Node):
             self.get_logger().info(self._load()[1])
         self.get_logger().info(
             f'agent ready: mode={self.agent.mode.value} obs_dim={ppo.obs_dim} '
-            f'horizon={ppo.horizon} lr={ppo.lr}'
+            f'horizon={ppo.horizon} lr={ppo.lr} workers={p.workers}'
         )
+
+    @property
+    def join(self) -> StampJoin:
+        """Worker 0's join (the only one with one worker)."""
+        return self.workers[0].join
 
     def _param(self, name):
         return self.get_parameter(name).value
 
     # -- inputs ---------------------------------------------------------------------------
 
-    def _on_latent(self, msg: Image) -> None:
+    def _on_latent(self, worker: int, msg: Image) -> None:
         try:
             latent = agent_latent(msg, self.agent.ppo.z_dim)
         except ImageMessageError as exc:
             self._drop(f'latent {exc.reason}', str(exc))
             return
-        self._put(msg.header.stamp, 'latent', latent)
+        self._put(worker, msg.header.stamp, 'latent', latent)
 
-    def _on_status(self, msg: JointState) -> None:
+    def _on_status(self, worker: int, msg: JointState) -> None:
         try:
             values = status_values(msg)
         except Rejected as exc:
             self._drop(f'status {exc.reason}', str(exc))
             return
         meas = np.array([values[n] for n in MEASUREMENTS], np.float32)
-        self._put(msg.header.stamp, 'status', (values['step'], meas, values['episode']))
+        self._put(worker, msg.header.stamp, 'status', (values['step'], meas, values['episode']))
 
-    def _on_reward(self, msg: JointState) -> None:
+    def _on_reward(self, worker: int, msg: JointState) -> None:
         try:
             v = reward_values(msg)
         except Rejected as exc:
             self._drop(f'reward {exc.reason}', str(exc))
             return
-        self._put(msg.header.stamp, 'reward',
+        self._put(worker, msg.header.stamp, 'reward',
                   (v['reward'], v['done'], v['truncated'], v['episode'], v['step']))
 
     def _drop(self, reason: str, detail: str) -> None:
         warn_drop(self.get_logger(), self.drops, reason, detail)
 
-    def _put(self, stamp, part, value) -> None:
+    def _put(self, worker: int, stamp, part, value) -> None:
+        join = self.workers[worker].join
         stamp_ns = ns_from_stamp(stamp)
-        parts = self.join.put(stamp_ns, part, value, now=time.monotonic())
-        if self.join.last_drop is not None:
-            self._drop(f'{part} {self.join.last_drop}', f'stamp {stamp_ns} ns')
+        parts = join.put(stamp_ns, part, value, now=time.monotonic())
+        if join.last_drop is not None:
+            self._drop(f'{part} {join.last_drop}', f'stamp {stamp_ns} ns')
         if parts is not None:
-            self._step(stamp, parts)
-
-    def _next_step(self, parts) -> bool:
-        """A step without its reward is usable only if it follows the last one acted on."""
-        step = int(parts['status'][0])
-        if step != self._expect_step:
-            self._drop('step without reward', f'step {step} is not the one after the last '
-                       f'step acted on (expected {self._expect_step})')
-            return False
-        return True
+            self._step(worker, stamp, parts)
 
     def _on_expire_timer(self) -> None:
-        for stamp_ns, parts in self.join.expire(now=time.monotonic(), accept=self._next_step):
-            self.get_logger().warning(f'no reward for stamp {stamp_ns} ns within '
-                                      f'{self.join.timeout_s} s; acting without it')
-            self._step(stamp_from_ns(stamp_ns), parts)
+        for k, io in enumerate(self.workers):
+            def follows_last(parts, io=io) -> bool:
+                """A step without its reward is usable only if it follows the last one."""
+                step = int(parts['status'][0])
+                if step != io.expect_step:
+                    self._drop('step without reward', f'step {step} is not the one after the '
+                               f'last step acted on (expected {io.expect_step})')
+                    return False
+                return True
+
+            for stamp_ns, parts in io.join.expire(now=time.monotonic(), accept=follows_last):
+                self.get_logger().warning(f'no reward for stamp {stamp_ns} ns within '
+                                          f'{io.join.timeout_s} s; acting without it')
+                self._step(k, stamp_from_ns(stamp_ns), parts)
+        if len(self.workers) > 1:
+            self._publish(self.agent.release_stalled(self._param('hold_timeout_s')))
 
     # -- the step -------------------------------------------------------------------------
 
-    def _step(self, stamp, parts) -> None:
+    def _step(self, worker: int, stamp, parts) -> None:
+        io = self.workers[worker]
         step, meas, episode = parts['status']
         reward, done, truncated = None, 0.0, 0.0
         if 'reward' in parts:
@@ -197,13 +235,25 @@ class AgentNode(Node):
                            f'{r_step:.0f} at the stamp of episode {episode:.0f} step {step:.0f}')
                 reward, done, truncated = None, 0.0, 0.0
         done = float(done) >= 0.5
-        self._expect_step = None if done else int(step) + 1
+        io.expect_step = None if done else int(step) + 1
         outcome = self.agent.on_step(parts['latent'], meas, reward, done,
-                                     int(step), truncated=float(truncated) >= 0.5)
+                                     int(step), truncated=float(truncated) >= 0.5,
+                                     worker=worker)
         if outcome.action is not None:
-            self.control_pub.publish(control_msg(stamp, outcome.action))
+            io.control_pub.publish(control_msg(stamp, outcome.action))
+        elif not done:
+            io.held_stamp = stamp  # held for the update: its control comes with `released`
+        self._publish(outcome, stamp)
+
+    def _publish(self, outcome, stamp=None) -> None:
+        """Send the controls an update released, and report its metrics."""
+        for k, action in outcome.released:
+            io = self.workers[k]
+            if io.held_stamp is not None:
+                io.control_pub.publish(control_msg(io.held_stamp, action))
+                io.held_stamp = None
         if outcome.metrics is not None:
-            self._report(stamp, outcome.metrics)
+            self._report(stamp or self.get_clock().now().to_msg(), outcome.metrics)
 
     def _report(self, stamp, metrics: dict[str, float]) -> None:
         record = {k: float(metrics.get(k, math.nan)) for k in topics.AGENT_METRICS_FIELDS}
@@ -266,17 +316,18 @@ class AgentNode(Node):
                 return SetParametersResult(
                     successful=False,
                     reason=f'{param.name} is fixed once the agent is built; restart the node '
-                           'to change it (mode, checkpoint_dir, tensorboard_dir and '
-                           'reward_timeout_s can change at runtime)')
-            elif param.name == 'reward_timeout_s':
+                           'to change it (mode, checkpoint_dir, tensorboard_dir, reward_timeout_s '
+                           'and hold_timeout_s can change at runtime)')
+            elif param.name in ('reward_timeout_s', 'hold_timeout_s'):
                 problem = seconds_problem(param.name, param.value)
                 if problem:
                     return SetParametersResult(successful=False, reason=problem)
         for param in params:
             if param.name == 'reward_timeout_s':
-                self.join.timeout_s = float(param.value)
+                for io in self.workers:
+                    io.join.timeout_s = float(param.value)
         if mode is not None:
-            self.agent.set_mode(mode, eval_action=eval_action)
+            self._publish(self.agent.set_mode(mode, eval_action=eval_action))
             self.get_logger().info(f'mode -> {mode.value}'
                                    + (f' ({self.agent.eval_action})'
                                       if mode is AgentMode.EVAL else ''))
@@ -285,8 +336,9 @@ class AgentNode(Node):
     def destroy_node(self):
         """Log what was dropped; close the TensorBoard writer with the node."""
         summary = self.drops.summary()
-        if self.join.n_discarded:
-            summary += f'; {self.join.n_discarded} incomplete stamps discarded by the join'
+        discarded = sum(io.join.n_discarded for io in self.workers)
+        if discarded:
+            summary += f'; {discarded} incomplete stamps discarded by the join'
         exit_logger(self).info(summary)
         if self._writer is not None:
             self._writer.close()

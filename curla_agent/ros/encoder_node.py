@@ -26,6 +26,7 @@ from curla_sim.ros.common import (
     lean_subscription,
     ns_from_stamp,
     run_node,
+    worker_prefix,
 )
 from curla_sim.ros.drops import DropCounter, RecentStamps, warn_drop
 from curla_sim.ros.params import config_from_node
@@ -43,10 +44,12 @@ class EncoderNode(Node):
         self.encoder = self.params.load()
         self.drops = DropCounter()
         self._encoded = RecentStamps()
-        self._pub = lean_publisher(self, Image, topics.LATENT)
-        self._sub = lean_subscription(self, Image, topics.IMAGE, self._on_image)
+        ns = worker_prefix(self)
+        image, latent = topics.scoped(topics.IMAGE, ns), topics.scoped(topics.LATENT, ns)
+        self._pub = lean_publisher(self, Image, latent)
+        self._sub = lean_subscription(self, Image, image, self._on_image)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.get_logger().info(f'encoding {topics.IMAGE} -> {topics.LATENT} '
+        self.get_logger().info(f'encoding {image} -> {latent} '
                                f'({self.encoder.cfg.target.value}, z={self.encoder.z_dim}, '
                                f'{self.encoder.backend.value})')
 

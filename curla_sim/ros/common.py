@@ -47,6 +47,16 @@ LATCHED_QOS = QoSProfile(
 
 
 
+def worker_prefix(node) -> str:
+    """The node's namespace as a topic prefix: '' at the root, else e.g. '/w1'.
+
+    A sim or encoder started under `--ros-args -r __ns:=/w1` (a rollout worker) so puts its
+    per-worker topics (`topics.scoped`) under /w1; at the root they keep today's names.
+    """
+    namespace = node.get_namespace()
+    return '' if namespace == '/' else namespace
+
+
 def lean_publisher(node, msg_type, topic: str, qos: QoSProfile = LOCKSTEP_QOS):
     """A publisher without rclpy's default QoS event handlers (LOCKSTEP_QOS by default).
 

@@ -28,6 +28,7 @@ from curla_sim.ros.common import (
     lean_subscription,
     ns_from_stamp,
     run_node,
+    worker_prefix,
 )
 from curla_sim.ros.common import stamp_from_ns as to_stamp
 from curla_sim.ros.drops import (
@@ -77,6 +78,7 @@ class SimNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('curla_sim', **kwargs)
+        self._ns = worker_prefix(self)
         # Start-up parameters shape the scene, so they are fixed once it is built.
         p = config_from_node(self, SimParams, read_only=True)
         declare_config(self, EpisodeConfig)
@@ -85,19 +87,19 @@ class SimNode(Node):
         self._chase = (p.chase_width, p.chase_height) if p.publish_chase else None
         self.add_on_set_parameters_callback(self._validate_parameters)
 
-        self._pub_image = lean_publisher(self, Image, topics.IMAGE)
-        self._pub_info = lean_publisher(self, CameraInfo, topics.CAMERA_INFO)
-        self._pub_odom = lean_publisher(self, Odometry, topics.ODOM)
-        self._pub_status = lean_publisher(self, JointState, topics.STATUS)
-        self._pub_collision = lean_publisher(self, JointState, topics.COLLISION)
-        self._pub_clock = lean_publisher(self, Clock, topics.CLOCK)
-        self._pub_seg = (lean_publisher(self, Image, topics.SEGMENTATION)
+        self._pub_image = lean_publisher(self, Image, self.topic(topics.IMAGE))
+        self._pub_info = lean_publisher(self, CameraInfo, self.topic(topics.CAMERA_INFO))
+        self._pub_odom = lean_publisher(self, Odometry, self.topic(topics.ODOM))
+        self._pub_status = lean_publisher(self, JointState, self.topic(topics.STATUS))
+        self._pub_collision = lean_publisher(self, JointState, self.topic(topics.COLLISION))
+        self._pub_clock = lean_publisher(self, Clock, self.topic(topics.CLOCK))
+        self._pub_seg = (lean_publisher(self, Image, self.topic(topics.SEGMENTATION))
                          if p.segmentation else None)
-        self._pub_chase = (lean_publisher(self, Image, topics.CHASE_IMAGE)
+        self._pub_chase = (lean_publisher(self, Image, self.topic(topics.CHASE_IMAGE))
                            if self._chase else None)
         self._camera_info = convert.camera_info_msg(self.world.config.camera)
-        lean_subscription(self, JointState, topics.CONTROL, self._on_control)
-        self.create_service(Trigger, topics.SIM_RESET, self._on_reset)
+        lean_subscription(self, JointState, self.topic(topics.CONTROL), self._on_control)
+        self.create_service(Trigger, self.topic(topics.SIM_RESET), self._on_reset)
 
         self._latest = Control()
         self._timer = None
@@ -107,8 +109,13 @@ class SimNode(Node):
         self.get_logger().info(
             f'track {p.track} ({self.world.track.length:.0f} m), '
             f'{self.world.config.control_period * 1e3:.0f} ms steps, '
-            f'mode {self.get_parameter("mode").value}; waiting for {topics.SIM_RESET}'
+            f'mode {self.get_parameter("mode").value}; '
+            f'waiting for {self.topic(topics.SIM_RESET)}'
         )
+
+    def topic(self, name: str) -> str:
+        """The worker's own topic or service (`name` under the node's namespace)."""
+        return topics.scoped(name, self._ns)
 
     # --- parameters ------------------------------------------------------------------
     def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:

@@ -22,6 +22,26 @@ SIM_RESET = '/sim/reset'                 # std_srvs/Trigger: reset with the sim'
 AGENT_SAVE = '/agent/save'               # std_srvs/Trigger: write the agent checkpoint
 AGENT_LOAD = '/agent/load'               # std_srvs/Trigger: read the agent checkpoint
 
+WORKER_NAMES = (CLOCK, IMAGE, CAMERA_INFO, CHASE_IMAGE, SEGMENTATION, ODOM, STATUS, COLLISION,
+                CONTROL, LATENT, REWARD, SIM_RESET)
+"""The names each rollout worker (one sim + encoder loop) has of its own: under /w<k> with
+several workers, as they are with one (README, "Workers"). The rest are the run's."""
+
+
+def worker_namespace(worker: int, workers: int) -> str:
+    """The namespace of worker `worker` of `workers`: '' with one (today's names), '/w<k>'."""
+    if not 0 <= int(worker) < int(workers):
+        raise ValueError(f'worker {worker} out of range for {workers} worker(s)')
+    return '' if int(workers) == 1 else f'/w{int(worker)}'
+
+
+def scoped(name: str, namespace: str) -> str:
+    """A worker's own topic or service: `name` under `namespace` ('' or '/' leaves it)."""
+    if name not in WORKER_NAMES:
+        raise ValueError(f'{name} is not a per-worker name; those are {", ".join(WORKER_NAMES)}')
+    return f'{namespace.rstrip("/")}{name}'
+
+
 CONTROL_FIELDS = ('steer', 'throttle')
 COLLISION_FIELDS = ('impulse_x', 'impulse_y', 'impulse_z', 'intensity', 'other_body')
 STATUS_FIELDS = (
