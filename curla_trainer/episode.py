@@ -9,7 +9,9 @@ for every state k of an episode (step 0 included, whose reward is 0):
 
 An episode ends when the agent has driven `laps_to_finish` laps, is more than
 `max_offset_m` from its lane centre, or has been slower than `low_speed_kmh` for
-`low_speed_time_s` without a break. Collisions never end it.
+`low_speed_time_s` without a break. Collisions end it only with `end_on_collision` (not in
+the paper), and then only in training: the first collision event of a training episode
+ends it as a failure.
 
 Low-speed timer: it runs from the first state below `low_speed_kmh` and resets as soon as a
 state is at or above it. At a standstill start the timer starts at t = 0 (no extra grace by
@@ -57,19 +59,22 @@ class Termination(Enum):
     """Ended from outside (Ctrl-C, shutdown, sim failure); a truncation."""
     BUDGET = 'budget'
     """The run's training step budget ran out in this episode (a truncation)."""
+    COLLISION = 'collision'
+    """A collision event ended a training episode (`EpisodeRules.end_on_collision`; not in
+    the paper); a failure."""
 
     @property
     def is_failure(self) -> bool:
-        """Off-lane or stopped: the agent failed the task."""
-        return self in (Termination.OFF_LANE, Termination.STOPPED)
+        """Off-lane, stopped or a collision that ended the episode: the agent failed."""
+        return self in (Termination.OFF_LANE, Termination.STOPPED, Termination.COLLISION)
 
     @property
     def is_terminal_state(self) -> bool:
-        """The task ended (3 laps, off-lane, stopped), as opposed to a cut (cap, abort, budget).
+        """The task ended (3 laps or a failure), as opposed to a cut (cap, abort, budget).
 
         This is what the terminal reward options see; the learner bootstraps by `bootstraps`.
         """
-        return self in (Termination.LAPS_DONE, Termination.OFF_LANE, Termination.STOPPED)
+        return self is Termination.LAPS_DONE or self.is_failure
 
     @property
     def bootstraps(self) -> bool:
@@ -101,6 +106,12 @@ class EpisodeRules:
     """Step cap per episode, 0 = none (not in the paper; a truncation when reached)."""
     collision_threshold: float = 0.0
     """Intensity above which the ego counts as in contact, N s (defines a collision event)."""
+    end_on_collision: bool = False
+    """End a training episode at its first collision event (`Termination.COLLISION`, a
+    failure: terminal, and the failure terminal reward where that is on). Not in the paper:
+    eq 9's per-step penalty is at most -1 while driving on earns up to +1, so leaning on a
+    car costs little. Evaluation episodes drive on through contacts, so their collisions
+    per km stay comparable between configurations."""
 
     def __post_init__(self):
         for name in ('laps_to_finish', 'max_offset_m', 'low_speed_time_s'):
@@ -247,13 +258,15 @@ class EpisodeTracker:
         self.rules = rules or EpisodeRules()
         self.reset()
 
-    def reset(self, step_limit: int | None = None) -> None:
+    def reset(self, step_limit: int | None = None, training: bool = True) -> None:
         """Forget everything: the next `step` is step 0 of a new episode.
 
         `step_limit` ends the episode after that many transitions with
         `Termination.BUDGET` (the run's remaining step budget); None = no limit.
+        `training` says whether `end_on_collision` applies (training episodes only).
         """
         self._limit = step_limit
+        self._end_on_collision = bool(self.rules.end_on_collision and training)
         self._count = 0  # states fed
         self._t0 = 0.0
         self._last_t = 0.0
@@ -310,6 +323,9 @@ class EpisodeTracker:
             return Termination.LAPS_DONE, low_since
         if abs(status.d) > rules.max_offset_m:
             return Termination.OFF_LANE, low_since
+        if (self._end_on_collision and not self._in_contact
+                and status.collision_intensity > rules.collision_threshold):
+            return Termination.COLLISION, low_since
         if low_since is not None and t - low_since >= rules.low_speed_time_s - _TIME_EPS:
             return Termination.STOPPED, low_since
         if rules.max_steps and self._count >= rules.max_steps:

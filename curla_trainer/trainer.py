@@ -109,6 +109,8 @@ class TrainerParams:
     """Step cap of an episode, 0 = none (EpisodeRules.max_steps)."""
     laps: float = _RULES.laps_to_finish
     """Laps that end an episode (paper: 3)."""
+    end_on_collision: bool = _RULES.end_on_collision
+    """End a training episode at its first collision (not in the paper; EpisodeRules)."""
     checkpoint_every: int = TrainerConfig.checkpoint_every
     """Save the agent and the trainer state every this many finished episodes."""
     reward_json: str = ''
@@ -155,8 +157,8 @@ def trainer_config(p: dict, switches_eval_action: bool = False) -> TrainerConfig
               else RewardConfig())
     return TrainerConfig(
         agent=t.agent, curriculum=curriculum, reward=reward,
-        rules=EpisodeRules(max_steps=t.max_episode_steps,
-                           laps_to_finish=float(t.laps)),
+        rules=EpisodeRules(max_steps=t.max_episode_steps, laps_to_finish=float(t.laps),
+                           end_on_collision=bool(t.end_on_collision)),
         checkpoint_every=t.checkpoint_every, track=t.track,
     )
 
@@ -290,7 +292,7 @@ class TrainerCore:
         self.plan = plan
         self.curriculum.begin(plan)
         self._step_limit = None if plan.evaluation else self.curriculum.steps_left
-        self.tracker.reset(step_limit=self._step_limit)
+        self.tracker.reset(step_limit=self._step_limit, training=not plan.evaluation)
         self._reward_fn = plan.step_reward(self.config.reward)
         self._step = 0
 

@@ -462,3 +462,24 @@ def test_three_laps_bootstrap_and_failures_do_not(rules, termination, truncated)
     assert decision.truncated is truncated
     assert termination.bootstraps is truncated
     assert termination.is_terminal_state  # both end the task (the terminal reward sees it)
+
+
+def test_end_on_collision_ends_training_with_the_failure_reward_and_evaluation_drives_on():
+    import dataclasses
+
+    config = budget_config()
+    config = dataclasses.replace(config, rules=dataclasses.replace(
+        config.rules, end_on_collision=True, collision_threshold=1.0))
+    core = TrainerCore(config, LAP_M)
+    plan = core.next_plan()
+    core.begin(plan)
+    for k in range(3):
+        assert not core.on_step(fake_status(k), k * 50_000_000).done
+    hit = {**fake_status(3), 'collision_intensity': 5.0}
+    decision = core.on_step(hit, 3 * 50_000_000)
+    assert decision.done and not decision.truncated
+    assert decision.record.termination is Termination.COLLISION
+    assert decision.reward == config.reward.terminal_reward  # a failure: -10 by default
+    # the trainer's params reach the rule
+    assert trainer_config({'end_on_collision': True}).rules.end_on_collision
+    assert not trainer_config({}).rules.end_on_collision

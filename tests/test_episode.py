@@ -71,6 +71,23 @@ def test_collisions_do_not_end_it_and_are_counted_as_events():
     assert tr.collisions == 3
 
 
+def test_end_on_collision_ends_a_training_episode_at_its_first_contact_only():
+    rules = EpisodeRules(end_on_collision=True, collision_threshold=1.0)
+    intens = [0.0, 0.5, 3.0, 4.0]  # 0.5 is below the threshold: the event is at state 2
+    statuses = [StepStatus(i * 0.1, 36.0, 0.0, 0.0, c) for i, c in enumerate(intens)]
+    tr = EpisodeTracker(rules)
+    out = feed(tr, statuses[:3])
+    assert [o.done for o in out] == [False, False, True]
+    assert out[-1].reason is Termination.COLLISION and tr.collisions == 1
+    assert Termination.COLLISION.is_failure and not Termination.COLLISION.bootstraps
+    # an evaluation episode drives on through the contact
+    tr.reset(training=False)
+    assert not any(o.done for o in feed(tr, statuses)) and tr.collisions == 1
+    # a contact at the start that goes on is one event: it ends the episode at state 0
+    tr.reset()
+    assert tr.step(StepStatus(0.0, 36.0, 0.0, 0.0, 2.0)).reason is Termination.COLLISION
+
+
 def test_priority_laps_over_off_lane_over_stopped():
     tr = EpisodeTracker()
     assert tr.check(StepStatus(0.0, 0.0, 5.0, 3.0)) is Termination.LAPS_DONE

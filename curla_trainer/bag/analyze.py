@@ -120,7 +120,8 @@ def analyze_steps(steps: Iterable[Step], summaries: Mapping[int, dict] | None = 
         # The trainer's summary carries the episode rules it ran with (e.g. a step cap).
         tracker.rules = rules or EpisodeRules(**summary.get('rules', {}))
         # ... and the step budget left when it started (a training run with --total-steps).
-        tracker.reset(step_limit=summary.get('step_limit'))
+        evaluation = bool(group[0].status.get('eval', 0.0))
+        tracker.reset(step_limit=summary.get('step_limit'), training=not evaluation)
         used: list[Step] = []
         end_step = None
         for step in group:
@@ -135,7 +136,6 @@ def analyze_steps(steps: Iterable[Step], summaries: Mapping[int, dict] | None = 
             tracker.abort()
         marked = next((s for s in group if s.reward.get('done', 0.0) >= 0.5), None)
         done_matches = marked is end_step
-        evaluation = bool(group[0].status.get('eval', 0.0))
         record = tracker.record(**_context(summary, index, evaluation))
         out.append(EpisodeAnalysis(record, used, complete, done_matches, summary))
     # After a restart from a checkpoint the graph redoes the episodes since it (a later

@@ -46,6 +46,7 @@ curla_trainer:
     switch_mode: fixed      # fixed | gated (beyond the paper)
     start_policy: checkpoint  # checkpoint (reference: last 50 m reached) | lap_start
     max_episode_steps: 0    # 0 = no step cap (3 laps end an episode)
+    end_on_collision: false # true: a collision ends a training episode (not in the paper)
     checkpoint_every: 10
     camera_every_train: 10  # bag keeps every Nth camera frame in training (0 = none)
     camera_every_eval: 1
