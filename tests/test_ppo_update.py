@@ -85,12 +85,17 @@ def test_advantages_normalized_per_rollout():
 
 def autograd_loss(head, value, log_std, actions, old_log_probs, adv, returns, config):
     """The PPO loss written with torch ops, differentiated by autograd: the oracle."""
-    if config.action_distribution is ActionDistribution.SQUASHED:
-        mean = head
+    if config.action_distribution is ActionDistribution.BETA:
+        # alpha = 1 + softplus(h_alpha), beta = 1 + softplus(h_beta); log_std is None
+        alpha, beta = (1 + torch.nn.functional.softplus(head)).chunk(2, -1)
+        normal = torch.distributions.Beta(alpha, beta)
     else:
-        low, high = torch.tensor(config.action_low), torch.tensor(config.action_high)
-        mean = low + (torch.tanh(head) + 1) / 2 * (high - low)
-    normal = torch.distributions.Normal(mean, log_std.exp())
+        if config.action_distribution is ActionDistribution.SQUASHED:
+            mean = head
+        else:
+            low, high = torch.tensor(config.action_low), torch.tensor(config.action_high)
+            mean = low + (torch.tanh(head) + 1) / 2 * (high - low)
+        normal = torch.distributions.Normal(mean, log_std.exp())
     log_ratio = normal.log_prob(actions).sum(-1) - old_log_probs
     ratio = log_ratio.exp()
     surrogate = torch.min(ratio * adv, ratio.clamp(1 - config.clip_eps, 1 + config.clip_eps) * adv)
@@ -107,7 +112,7 @@ LOG_RATIOS = [-0.7, -0.3, -0.1, 0.0, 0.05, 0.1, 0.15, 0.3]
 
 
 @pytest.mark.unit
-@pytest.mark.parametrize('distribution', ['clipped', 'squashed'])
+@pytest.mark.parametrize('distribution', ['clipped', 'squashed', 'beta'])
 def test_loss_matches_the_loss_written_with_the_head(distribution):
     """ppo_loss against the same loss spelled out from the mean head (the oracle above)."""
     cfg = dataclasses.replace(TINY, action_distribution=distribution, value_coef=0.7,
@@ -120,7 +125,10 @@ def test_loss_matches_the_loss_written_with_the_head(distribution):
     log_ratios = torch.tensor(LOG_RATIOS).repeat(8)
     with torch.no_grad():
         dist = model.distribution(obs)
-        actions = dist.mean + 0.6 * torch.randn(64, 2, generator=g)
+        if distribution == 'beta':  # raw Beta actions lie in (0, 1)
+            actions = torch.rand(64, 2, generator=g).clamp(1e-3, 1 - 1e-3)
+        else:
+            actions = dist.mean + 0.6 * torch.randn(64, 2, generator=g)
         old = dist.log_prob(actions).sum(-1) - log_ratios
     adv, returns = torch.randn(64, generator=g), torch.randn(64, generator=g)
     _, terms = ppo_loss(model, obs, actions, old, adv, returns, cfg)
@@ -167,7 +175,7 @@ def autograd_update(learner, optimizer, last_obs):
 
 @pytest.mark.unit
 @pytest.mark.parametrize('distribution, max_grad_norm', [('clipped', 0.0), ('squashed', 0.0),
-                                                         ('clipped', 0.05)])
+                                                         ('beta', 0.0), ('clipped', 0.05)])
 def test_update_matches_autograd_update(distribution, max_grad_norm):
     cfg = dataclasses.replace(TINY, action_distribution=distribution, pi_hidden=(8, 5),
                               lr=1e-2, max_grad_norm=max_grad_norm)
@@ -378,9 +386,9 @@ def test_squashed_policy_maps_samples_through_tanh_and_acts_with_tanh_of_mu():
     assert act.log_prob == pytest.approx(want, abs=1e-5)
     fill(squashed)                     # the update runs on raw actions, as with clipping
     assert np.isfinite(squashed.update(np.ones(6, np.float32))['policy_loss'])
-    with pytest.raises(ConfigError, match="ActionDistribution: unknown value 'beta'; "
-                                          "valid: 'clipped', 'squashed', 'linear'"):
-        PPOLearner(dataclasses.replace(TINY, action_distribution='beta'))
+    with pytest.raises(ConfigError, match="ActionDistribution: unknown value 'gamma'; "
+                                          "valid: 'clipped', 'squashed', 'linear', 'beta'"):
+        PPOLearner(dataclasses.replace(TINY, action_distribution='gamma'))
 
 
 @pytest.mark.unit

@@ -7,7 +7,7 @@ from curla_sim.configtools import check, coerce_fields
 
 
 class ActionDistribution(Enum):
-    """How a Gaussian sample becomes the env's action (`PPOConfig.action_distribution`)."""
+    """What the policy samples and how the env gets it (`PPOConfig.action_distribution`)."""
 
     CLIPPED = 'clipped'
     """The reference: a tanh-mapped mean, the env gets clip(raw)."""
@@ -15,6 +15,8 @@ class ActionDistribution(Enum):
     """Ours, an option: an unbounded mean, the env gets the box mapped through tanh(raw)."""
     LINEAR = 'linear'
     """SB3's and CleanRL's: an unbounded linear mean, the env gets clip(raw)."""
+    BETA = 'beta'
+    """Chou et al. 2017: raw x ~ Beta(alpha, beta) on (0, 1), the env gets low + x (high - low)."""
 
 
 class WeightInit(Enum):
@@ -49,7 +51,8 @@ class PPOConfig:
     """GAE parameter lambda (Table 2)."""
     initial_std: float = 0.4
     """Initial noise sigma_init of the Gaussian policy: the log-std starts at its log (Table 2:
-    0.4; the authors' code as run starts at log(1.0): agent parameter `initial_std: 1.0`)."""
+    0.4; the authors' code as run starts at log(1.0): agent parameter `initial_std: 1.0`).
+    Unused by 'beta', which has no log-std."""
     epochs: int = 3
     """Epochs K over each rollout (Table 2)."""
     gamma: float = 0.99
@@ -75,13 +78,15 @@ class PPOConfig:
     vf_hidden: tuple[int, ...] = (500, 300)
     """Value MLP hidden sizes, ReLU (reference code of Vergara 2019)."""
     mean_init_scale: float = 0.1
-    """Variance scale of the mean layer's initial weights (reference code)."""
+    """Variance scale of the mean layer's initial weights (reference code); with 'beta' the
+    layer of (h_alpha, h_beta)."""
     max_grad_norm: float = 0.0
     """Global gradient-norm clip; 0 disables it, as in the reference code."""
     eval_expected_action: bool = True
     """Evaluation acts with E[clip(a)], the mean of the clipped Gaussian actually executed;
     False = clip(mean), the reference. The clipped mean can sit at a bound while the samples
-    drive (measured: mean throttle 0.002, a parked car; docs/results/long-curla.md)."""
+    drive (measured: mean throttle 0.002, a parked car; docs/results/long-curla.md). With
+    'beta' both are the box-mapped Beta mean, which is E[a] exactly: the flag changes nothing."""
     action_distribution: ActionDistribution = ActionDistribution.CLIPPED
     """'clipped' (the reference): raw ~ N(mean, std) with a tanh-mapped mean, the env gets
     clip(raw). 'squashed' (ours, an option): raw ~ N(mu, std) with an unbounded mu, the env
@@ -90,12 +95,20 @@ class PPOConfig:
     depends on raw alone, so PPO's ratio is the Gaussian one of raw in both cases.
     'linear' (SB3's and CleanRL's): raw ~ N(mu, std) with an unbounded linear mu, the env
     gets clip(raw), evaluation as 'clipped'; with a mean layer starting near 0 the
-    throttle starts near its low bound, where the tanh-mapped mean starts mid-box."""
+    throttle starts near its low bound, where the tanh-mapped mean starts mid-box.
+    'beta' (Chou et al. 2017, an option): raw x ~ Beta(alpha, beta) per action on (0, 1),
+    alpha = 1 + softplus(h_alpha) and beta = 1 + softplus(h_beta) from a head of
+    2 * action_dim outputs, the env gets low + x * (high - low) with no clipping, and
+    evaluation acts with the box-mapped mean alpha / (alpha + beta), E[a] exactly. Its
+    density is unimodal and inside the box, so no mean can sink below a bound with every
+    sample clipped to it; a head near 0 starts at alpha = beta = 1 + ln 2 (mid-box), and
+    the spread is state-dependent (no log-std, initial_std unused)."""
     weight_init: WeightInit = WeightInit.REFERENCE
     """'reference': Glorot-uniform layers, zero biases, the mean layer drawn with variance
     mean_init_scale / fan_in (the reference code's TF1 defaults). 'orthogonal' (SB3 and
     CleanRL): orthogonal layers with gain sqrt(2), the mean layer with gain 0.01 and the
-    value layer with gain 1, zero biases."""
+    value layer with gain 1, zero biases. With 'beta' the mean layer is the (h_alpha,
+    h_beta) layer: both start near 0, so alpha and beta start near 1 + ln 2."""
     seed: int = 0
     """Seed of weight init, action sampling and minibatch shuffling (ours)."""
     advantage_norm: AdvantageNorm = AdvantageNorm.ROLLOUT

@@ -1,5 +1,6 @@
 """The PPO learner with a push API: `add`, `ready`, `update`. It never steps an env."""
 
+import math
 import os
 from typing import NamedTuple
 
@@ -10,7 +11,7 @@ from curla_agent.errors import CheckpointError, CurlaAgentError
 from curla_agent.ppo.buffer import RolloutBuffer, compute_gae
 from curla_agent.ppo.checkpoint import load_checkpoint, save_checkpoint
 from curla_agent.ppo.config import PPOConfig
-from curla_agent.ppo.policy import HALF_LOG_2PI, ActorCritic
+from curla_agent.ppo.policy import BETA_EPS, HALF_LOG_2PI, ActorCritic, sample_beta
 from curla_agent.ppo.update import Rollout, ppo_update
 from curla_sim.configtools import config_to_dict
 
@@ -27,8 +28,8 @@ class Act(NamedTuple):
     action: np.ndarray
     """What the env gets: the sample (or the evaluation action) in the action box."""
     raw_action: np.ndarray
-    """The Gaussian sample (unclipped, pre-tanh when squashed) that log_prob refers to;
-    stored in the rollout."""
+    """The sample that log_prob refers to, stored in the rollout: the Gaussian one
+    (unclipped, pre-tanh when squashed), or the Beta one in [BETA_EPS, 1 - BETA_EPS]."""
     log_prob: float
     """log pi(raw_action | obs) under the acting policy."""
     value: float
@@ -79,21 +80,26 @@ class PPOLearner:
         self.n_transitions = 0
         self._low_t = torch.tensor(self.config.action_low, dtype=torch.float32)
         self._high_t = torch.tensor(self.config.action_high, dtype=torch.float32)
+        self._low = self._low_t.numpy()
+        self._width = (self._high_t - self._low_t).numpy()
 
     # -- acting ---------------------------------------------------------------------------
 
     def act(self, obs: np.ndarray, deterministic: bool = False,
             expected: bool | None = None) -> Act:
-        """Sample a raw action ~ N(mean, std), or take the evaluation action, for one obs.
+        """Sample a raw action ~ pi(. | obs), or take the evaluation action, for one obs.
 
         `expected` picks the evaluation action for this call: E[clip(a)] (True) or
         clip(mean) (False); None = `config.eval_expected_action`. It changes nothing a
-        checkpoint holds, and nothing for the squashed distribution (tanh(mean) either way).
+        checkpoint holds, and nothing for the squashed distribution (tanh(mean) either way)
+        or the Beta (its box-mapped mean is E[a]).
         """
         with torch.inference_mode():
             x = torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1)
-            mean = self.model.mean(x)[0]
             value = float(self.model.value(x)[0])
+            if self.model.beta:
+                return self._act_beta(x, value, deterministic)
+            mean = self.model.mean(x)[0]
             if deterministic:
                 raw, log_prob = mean, float('nan')
                 action = self._eval_action(mean, expected)
@@ -109,8 +115,28 @@ class PPOLearner:
             return Act(action.numpy().astype(np.float32), raw.numpy().astype(np.float32),
                        log_prob, value)
 
+    def _act_beta(self, x: torch.Tensor, value: float, deterministic: bool) -> Act:
+        """`act` of the Beta policy: x ~ Beta(alpha, beta), the env gets low + x (high - low)."""
+        alpha, beta = (c[0] for c in self.model.concentrations(x))
+        if deterministic:
+            raw = alpha / (alpha + beta)
+            return Act(self._eval_action(raw).numpy().astype(np.float32),
+                       raw.numpy().astype(np.float32), float('nan'), value)
+        a, b = alpha.tolist(), beta.tolist()
+        raw = np.clip(sample_beta(a, b, self.generator), BETA_EPS, 1.0 - BETA_EPS).astype(
+            np.float32)
+        # log Beta(raw; a, b) of the stored float32 raw: the density ppo_loss differentiates
+        # (torch.distributions.Beta; equal to float rounding, tested), in Python floats:
+        # torch's Beta took 67 us for these 2 values, this 3 us
+        log_prob = sum((ai - 1.0) * math.log(xi) + (bi - 1.0) * math.log1p(-xi)
+                       + math.lgamma(ai + bi) - math.lgamma(ai) - math.lgamma(bi)
+                       for ai, bi, xi in zip(a, b, raw.tolist(), strict=True))
+        return Act(self._low + raw * self._width, raw, log_prob, value)
+
     def _eval_action(self, mean: torch.Tensor, expected: bool | None = None) -> torch.Tensor:
-        """The deterministic action for the Gaussian mean over raw actions (see PPOConfig)."""
+        """The deterministic action for the mean over raw actions (see PPOConfig)."""
+        if self.model.beta:
+            return self.model.from_unit(mean)  # E[a] exactly: 'expected' and 'mean' agree
         if self.model.squashed:
             return self.model.to_box(mean)  # tanh(mu): the median of the sampled actions
         if expected is None:
@@ -194,8 +220,11 @@ class PPOLearner:
         )
         metrics = ppo_update(self.model, self.optimizer, rollout, self.config, self.generator)
         self.n_updates += 1
+        with torch.no_grad():
+            # Gaussian: sigma over raw actions; Beta: the env action's std over the rollout
+            std = float(self.model.std(rollout.obs).mean())
         metrics.update(
-            std=float(self.model.std().detach().mean()),
+            std=std,
             explained_variance=explained_variance(values, returns),
             rollout_len=float(len(values)),
             mean_reward=float(rewards.mean()),
