@@ -18,6 +18,9 @@ def register(subparsers) -> None:
                        help='also time the update with 2 torch threads (only on an idle box:'
                             ' with other jobs running OpenMP contention slows it many times;'
                             ' bench/README.md)')
+    bench.add_argument('--action-distribution', default='clipped', metavar='NAME',
+                       help='PPOConfig.action_distribution of the timed policy: clipped '
+                            '(default), squashed, linear or beta')
     bench.set_defaults(handler=_bench)
     export = sub.add_parser(
         'export', help="write a run's policy as a small float16 file (for --agent pretrained)",
@@ -62,6 +65,7 @@ def _export(args) -> int:
 def _bench(args) -> int:
     from curla_agent.bench import bench_ppo
 
-    result = bench_ppo(acts=args.acts, repeats=args.repeats, two_threads=args.two_threads)
+    result = bench_ppo(acts=args.acts, repeats=args.repeats, two_threads=args.two_threads,
+                       action_distribution=args.action_distribution)
     print_result(result, args.json)
     return 0

@@ -24,9 +24,13 @@ def _time_updates(learner, obs_dim: int, repeats: int, rng) -> list[float]:
     return out[1:]
 
 
-def bench_ppo(acts: int = 2000, repeats: int = 7, two_threads: bool = False) -> dict:
-    """Act latency (batch 1, 1 thread) over `acts` calls, median update of `repeats`."""
-    config = PPOConfig()
+def bench_ppo(acts: int = 2000, repeats: int = 7, two_threads: bool = False,
+              action_distribution: str = 'clipped') -> dict:
+    """Act latency (batch 1, 1 thread) over `acts` calls, median update of `repeats`.
+
+    The policy is Table 2's with the given `PPOConfig.action_distribution`.
+    """
+    config = PPOConfig(action_distribution=action_distribution)
     rng = np.random.default_rng(0)
     torch.set_num_threads(1)
     learner = PPOLearner(config)
@@ -51,7 +55,8 @@ def bench_ppo(acts: int = 2000, repeats: int = 7, two_threads: bool = False) -> 
         'update_ms_2threads': round(statistics.median(update_2), 2) if update_2 else None,
         'load_avg_1min': round(os.getloadavg()[0], 2),
         'targets': {'act_ms': 0.5, 'update_ms': 50.0},
-        'config': {'horizon': config.horizon, 'batch_size': config.batch_size,
+        'config': {'action_distribution': config.action_distribution.value,
+                   'horizon': config.horizon, 'batch_size': config.batch_size,
                    'epochs': config.epochs, 'pi_hidden': config.pi_hidden,
                    'vf_hidden': config.vf_hidden, 'obs_dim': config.obs_dim},
         'machine': {'cpus': os.cpu_count(), 'processor': platform.processor() or
