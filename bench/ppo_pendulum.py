@@ -26,6 +26,7 @@ import torch
 
 from curla_agent.online import AgentMode, OnlineAgent, OnlineConfig
 from curla_agent.ppo import PPOConfig
+from curla_agent.ppo.config import ActionDistribution
 
 PENDULUM = dict(
     batch_size=64, entropy_coef=0.0, gae_lambda=0.95, initial_std=1.0, epochs=10, gamma=0.9,
@@ -113,7 +114,7 @@ def main(argv=None) -> int:
     parser.add_argument('--reward-scale', type=float, default=0.1,
                         help='multiply training rewards (Pendulum returns reach -1600)')
     parser.add_argument('--lr', type=float, default=PENDULUM['lr'])
-    parser.add_argument('--action-distribution', choices=('clipped', 'squashed'),
+    parser.add_argument('--action-distribution', choices=[d.value for d in ActionDistribution],
                         default='clipped', help="PPOConfig.action_distribution (default the "
                         "reference's clipped Gaussian)")
     args = parser.parse_args(argv)
