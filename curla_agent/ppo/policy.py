@@ -14,7 +14,7 @@ HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 HALF_LOG_2PI_E = 0.5 * math.log(2.0 * math.pi * math.e)
 BETA_EPS = 1e-6
 """A Beta sample is clamped to [BETA_EPS, 1 - BETA_EPS] before it is stored, so its
-log-density stays finite (at alpha = 1 the density at 0 is (alpha - 1) * log 0 = 0 * -inf)."""
+log-density stays finite (at x = 0 and alpha = 1 its term (alpha - 1) log x is 0 * -inf)."""
 
 
 def _mlp(in_dim: int, hidden: tuple[int, ...]) -> nn.Sequential:

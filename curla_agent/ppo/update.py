@@ -24,7 +24,8 @@ class Rollout(NamedTuple):
 
     obs: torch.Tensor
     actions: torch.Tensor
-    """The raw Gaussian samples the log-probs refer to (before clipping or tanh)."""
+    """The raw samples the log-probs refer to: Gaussian ones before clipping or tanh, or
+    Beta ones in (0, 1) before the map onto the box."""
     log_probs: torch.Tensor
     advantages: torch.Tensor
     returns: torch.Tensor
@@ -43,8 +44,9 @@ def ppo_loss(model: ActorCritic, obs: torch.Tensor, actions: torch.Tensor,
              config: PPOConfig) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The PPO loss of one minibatch (to backpropagate) and its named terms.
 
-    loss = L_clip + c_v * mean((V - R)^2) - c_e * H, with the Gaussian over raw actions
-    of `model.distribution` (its entropy does not depend on the state: sum log sigma + c).
+    loss = L_clip + c_v * mean((V - R)^2) - c_e * H, with the distribution over raw
+    actions of `model.distribution`: a Gaussian (its entropy does not depend on the state:
+    sum log sigma + c) or a Beta (torch's log-prob and entropy, both state-dependent).
     """
     dist = model.distribution(obs)
     new_log_probs = dist.log_prob(actions).sum(-1)
