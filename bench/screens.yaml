@@ -9,3 +9,9 @@ sb3param:
 beta:
   # A Beta policy on the action box (Chou et al. 2017): no mass outside it, so no clipping.
   curla_agent: {action_distribution: beta, weight_init: orthogonal}
+sb3norm:
+  # sb3param with observation normalisation (SB3's VecNormalize): the speed feature must
+  # reach the throttle; sb3param parked from a standstill with a throttle blind to speed.
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, normalize_obs: true}
+betanorm:
+  curla_agent: {action_distribution: beta, weight_init: orthogonal, normalize_obs: true}

@@ -65,6 +65,10 @@ class OnlineConfig:
     update_at_episode_end: bool = False
     """Also update on every done with a partial rollout, as the reference code does; ours
     updates every full horizon only, across episode boundaries (CleanRL / SB3 style)."""
+    normalize_obs: bool = False
+    """Normalise each observation feature by running estimates of its mean and variance
+    over training steps, clipped to +-10 (SB3's VecNormalize; Andrychowicz et al. 2021).
+    Not in the reference. The statistics are saved with the agent and frozen in evaluation."""
 
     def __post_init__(self):
         coerce_fields(self)
@@ -81,7 +85,7 @@ def agent_params_defaults() -> dict:
     """The learning parameters of the `curla_agent` section of curla.yaml, with defaults."""
     ppo, online = PPOConfig(), OnlineConfig()
     return {**{n: getattr(ppo, n) for n in PPO_PARAMS},
-            'speed_scale': online.measurement_scale[2]}
+            'speed_scale': online.measurement_scale[2], 'normalize_obs': online.normalize_obs}
 
 
 def agent_configs(p: dict) -> tuple[PPOConfig, OnlineConfig]:
@@ -92,8 +96,56 @@ def agent_configs(p: dict) -> tuple[PPOConfig, OnlineConfig]:
     """
     p = {**agent_params_defaults(), **p}
     ppo = PPOConfig(**{n: p[n] for n in PPO_PARAMS})
-    online = OnlineConfig(measurement_scale=(1.0, 1.0, float(p['speed_scale'])))
+    online = OnlineConfig(measurement_scale=(1.0, 1.0, float(p['speed_scale'])),
+                          normalize_obs=bool(p['normalize_obs']))
     return ppo, online
+
+
+class ObsNormalizer:
+    """Running mean and variance of observations, and the normalisation by them.
+
+    Chan et al.'s parallel update of (mean, var, count), started at count 1e-4 as SB3's
+    RunningMeanStd; `normalize` gives (x - mean) / sqrt(var + 1e-8) clipped to +-clip.
+    """
+
+    def __init__(self, dim: int, clip: float = 10.0):
+        self.mean = np.zeros(dim, np.float64)
+        self.var = np.ones(dim, np.float64)
+        self.count = 1e-4
+        self.clip = float(clip)
+
+    def update(self, x: np.ndarray) -> None:
+        """Fold one observation into the estimates."""
+        delta = np.asarray(x, np.float64) - self.mean
+        total = self.count + 1.0
+        self.mean = self.mean + delta / total
+        self.var = (self.var * self.count + delta * delta * self.count / total) / total
+        self.count = total
+
+    def normalize(self, x: np.ndarray) -> np.ndarray:
+        """`x` normalised by the current estimates, float32."""
+        z = (np.asarray(x, np.float64) - self.mean) / np.sqrt(self.var + 1e-8)
+        return np.clip(z, -self.clip, self.clip).astype(np.float32)
+
+    def copy(self) -> 'ObsNormalizer':
+        """A frozen copy (an evaluation's)."""
+        other = ObsNormalizer(len(self.mean), self.clip)
+        other.load_state_dict(self.state_dict())
+        return other
+
+    def state_dict(self) -> dict:
+        """Plain lists, for checkpoints and policy files."""
+        return {'mean': self.mean.tolist(), 'var': self.var.tolist(), 'count': self.count,
+                'clip': self.clip}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore `state_dict()` output (its sizes must match)."""
+        mean, var = np.asarray(state['mean'], np.float64), np.asarray(state['var'], np.float64)
+        if mean.shape != self.mean.shape or var.shape != self.var.shape:
+            raise CheckpointError(f'observation statistics of size {mean.shape[0]}; the '
+                                  f'policy takes {self.mean.shape[0]} features')
+        self.mean, self.var = mean, var
+        self.count, self.clip = float(state['count']), float(state['clip'])
 
 
 class StepOutcome(NamedTuple):
@@ -136,6 +188,8 @@ class _Worker:
     held_since: float = 0.0
     snapshot: object | None = None
     """The frozen networks an evaluation acts with (several workers only)."""
+    norm_snapshot: ObsNormalizer | None = None
+    """The frozen observation statistics of that evaluation."""
 
 
 class OnlineAgent:
@@ -178,6 +232,8 @@ class OnlineAgent:
         self._neutral = np.clip(np.zeros(self.ppo.action_dim, np.float32),
                                 self.ppo.action_low, self.ppo.action_high).astype(np.float32)
         self.workers = [_Worker(parse_enum(AgentMode, mode)) for _ in range(int(workers))]
+        self.obs_norm = ObsNormalizer(self.ppo.obs_dim) if self.online.normalize_obs else None
+        """Running observation statistics (`OnlineConfig.normalize_obs`), else None."""
         self.n_episodes = 0
         self.n_dropped = 0
         self.policy_info: dict = {}
@@ -210,6 +266,8 @@ class OnlineAgent:
     def _step(self, wk: _Worker, k: int, latent, measurements, reward, done, step, truncated,
               now) -> StepOutcome:
         obs, obs_problem = self._observation(latent, measurements)
+        if obs is not None and self.obs_norm is not None:
+            obs = self._normalized(wk, obs)
         reward_ok = reward is not None and math.isfinite(float(reward))
         warning = None
 
@@ -258,6 +316,13 @@ class OnlineAgent:
             wk.held, wk.held_since, wk.last_action = obs, now, None
             return StepOutcome(None, metrics, warning, released)
         return StepOutcome(self._act(wk, k, obs), metrics, warning, released)
+
+    def _normalized(self, wk: _Worker, obs: np.ndarray) -> np.ndarray:
+        """The policy input: training updates the statistics first; evaluation reads them."""
+        if wk.mode is AgentMode.TRAIN:
+            self.obs_norm.update(obs)
+            return self.obs_norm.normalize(obs)
+        return (wk.norm_snapshot or self.obs_norm).normalize(obs)
 
     def _act(self, wk: _Worker, k: int, obs: np.ndarray) -> np.ndarray:
         evaluation = wk.mode is AgentMode.EVAL
@@ -372,8 +437,9 @@ class OnlineAgent:
         if mode is AgentMode.EVAL and len(self.workers) > 1 and (
                 wk.mode is not mode or wk.snapshot is None):
             wk.snapshot = self.learner.snapshot()
+            wk.norm_snapshot = self.obs_norm.copy() if self.obs_norm is not None else None
         elif mode is AgentMode.TRAIN:
-            wk.snapshot = None
+            wk.snapshot = wk.norm_snapshot = None
         wk.mode = mode
         wk.expected = None if not eval_action else eval_action == 'expected'
         if len(self.workers) == 1:
@@ -394,9 +460,11 @@ class OnlineAgent:
 
     def save(self, path: str | os.PathLike):
         """Checkpoint the learner plus this agent's counters (atomic write)."""
-        return self.learner.save(path, extra={'n_episodes': self.n_episodes,
-                                              'n_dropped': self.n_dropped,
-                                              'online': dataclasses.asdict(self.online)})
+        extra = {'n_episodes': self.n_episodes, 'n_dropped': self.n_dropped,
+                 'online': dataclasses.asdict(self.online)}
+        if self.obs_norm is not None:
+            extra['obs_norm'] = self.obs_norm.state_dict()
+        return self.learner.save(path, extra=extra)
 
     @classmethod
     def from_file(cls, path: str | os.PathLike, mode: AgentMode = AgentMode.EVAL,
@@ -417,6 +485,11 @@ class OnlineAgent:
                 {k: v.float() for k, v in state['model'].items()})
         except (RuntimeError, KeyError) as exc:
             raise CheckpointError(f'{path}: weights do not fit the networks: {exc}') from None
+        if agent.obs_norm is not None:
+            if 'obs_norm' not in state:
+                raise CheckpointError(f'{path}: normalises observations but holds no '
+                                      'observation statistics')
+            agent.obs_norm.load_state_dict(state['obs_norm'])
         agent.policy_info = dict(state.get('info', {}))
         return agent
 
@@ -425,21 +498,32 @@ class OnlineAgent:
         extra = self.learner.load(path)
         self.n_episodes = int(extra.get('n_episodes', 0))
         self.n_dropped = int(extra.get('n_dropped', 0))
+        if self.obs_norm is not None:
+            if 'obs_norm' not in extra:
+                raise CheckpointError(f'{path}: holds no observation statistics, and this '
+                                      'agent normalises observations')
+            self.obs_norm.load_state_dict(extra['obs_norm'])
         self.workers = [_Worker(wk.mode, wk.expected) for wk in self.workers]
 
 
 def read_policy(path: str | os.PathLike) -> dict:
-    """The acting part of a checkpoint or policy file: config, online, model, info."""
+    """The acting part of a checkpoint or policy file: config, online, model, info.
+
+    With `obs_norm` too (the observation statistics) when the agent normalises observations.
+    """
     state = load_checkpoint(path)
     fmt = state.get('format') if isinstance(state, dict) else None
     if fmt == POLICY_FORMAT:
         return state
     if fmt == 'curla_agent.ppo/1':
         extra = state.get('extra', {})
-        return {'format': fmt, 'config': state['config'], 'model': state['model'],
-                'online': extra.get('online', {}),
-                'info': {'source': str(path), 'n_updates': int(state.get('n_updates', 0)),
-                         'n_transitions': int(state.get('n_transitions', 0))}}
+        policy = {'format': fmt, 'config': state['config'], 'model': state['model'],
+                  'online': extra.get('online', {}),
+                  'info': {'source': str(path), 'n_updates': int(state.get('n_updates', 0)),
+                           'n_transitions': int(state.get('n_transitions', 0))}}
+        if 'obs_norm' in extra:
+            policy['obs_norm'] = extra['obs_norm']
+        return policy
     raise CheckpointError(f'{path}: not a curla agent checkpoint or policy file (format '
                           f"{fmt!r}; expected {POLICY_FORMAT!r} or 'curla_agent.ppo/1')")
 
@@ -461,4 +545,6 @@ def export_policy(checkpoint: str | os.PathLike, out: str | os.PathLike,
                   for k, v in state['model'].items()},
         'info': {**state['info'], **(info or {})},
     }
+    if 'obs_norm' in state:
+        policy['obs_norm'] = state['obs_norm']
     return save_checkpoint(out, policy)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from curla_agent.errors import ConfigError
+from curla_agent.errors import CheckpointError, ConfigError
 from curla_agent.online import AgentMode, OnlineAgent, OnlineConfig
 from curla_agent.ppo import PPOConfig
 from curla_sim.ros.join import StampJoin
@@ -305,3 +305,54 @@ def test_a_training_worker_beside_an_evaluating_one_learns_as_a_lone_agent():
     for p, q in zip(lone.learner.model.parameters(), pair.learner.model.parameters(),
                     strict=True):
         torch.testing.assert_close(p, q, rtol=0, atol=0)
+
+
+# -- observation normalisation -------------------------------------------------------------
+
+@pytest.mark.unit
+def test_obs_normalizer_tracks_mean_and_variance_and_clips():
+    from curla_agent.online import ObsNormalizer
+
+    rng = np.random.default_rng(0)
+    x = rng.normal([3.0, -1.0], [2.0, 0.01], size=(5000, 2))
+    norm = ObsNormalizer(2)
+    for row in x:
+        norm.update(row)
+    np.testing.assert_allclose(norm.mean, x.mean(0), rtol=1e-6)
+    np.testing.assert_allclose(norm.var, x.var(0), rtol=1e-3)
+    z = np.array([norm.normalize(row) for row in x])
+    np.testing.assert_allclose(z.mean(0), 0.0, atol=1e-3)
+    np.testing.assert_allclose(z.std(0), 1.0, rtol=1e-3)
+    assert norm.normalize(np.array([1e6, -1.0]))[0] == 10.0  # clipped
+
+
+@pytest.mark.unit
+def test_normalizing_agent_learns_the_statistics_in_training_only_and_keeps_them(tmp_path):
+    from curla_agent.online import export_policy
+
+    a = OnlineAgent(TINY, OnlineConfig(normalize_obs=True))
+    meas = [MEAS * s for s in (0.0, 0.5, 1.0, 1.5)]
+    for step, m in enumerate(meas):
+        a.on_step(LAT, m, 1.0, False, step)
+    raw = np.stack([np.concatenate([LAT, m * a._scale]) for m in meas])
+    np.testing.assert_allclose(a.obs_norm.mean, raw.mean(0), rtol=1e-3, atol=1e-6)
+    # the rollout stores what the policy saw: observations normalised at their step
+    # (the first one, seen alone, sits at the mean: about 0, where the raw one has 0.75)
+    assert np.abs(a.learner.buffer.obs[0]).max() < 0.05 and raw[0].max() == 0.75
+    count = a.obs_norm.count
+    a.set_mode(AgentMode.EVAL)
+    a.on_step(LAT, MEAS * 9.0, 0.0, False, 0)
+    assert a.obs_norm.count == count  # evaluation reads the statistics, never moves them
+    a.save(tmp_path / 'agent.pt')
+    export_policy(tmp_path / 'agent.pt', tmp_path / 'policy.pt')
+    for step, path in enumerate((tmp_path / 'agent.pt', tmp_path / 'policy.pt'), start=1):
+        b = OnlineAgent.from_file(path)
+        np.testing.assert_allclose(b.obs_norm.mean, a.obs_norm.mean)
+        np.testing.assert_allclose(b.on_step(LAT, MEAS, 0.0, False, 0).action,
+                                   a.on_step(LAT, MEAS, 0.0, False, step).action, atol=2e-3)
+    c = OnlineAgent(TINY, OnlineConfig(normalize_obs=True))
+    c.load(tmp_path / 'agent.pt')
+    assert c.obs_norm.count == count
+    agent().save(tmp_path / 'plain.pt')
+    with pytest.raises(CheckpointError, match='observation statistics'):
+        c.load(tmp_path / 'plain.pt')

@@ -58,7 +58,8 @@ MEASUREMENTS = ('steer', 'throttle', 'speed_mps')
 CHECKPOINT_NAME = 'agent.pt'
 JOIN_CAPACITY = 64
 """Pending stamps the join keeps (a flood of foreign stamps evicts the newest first)."""
-FIXED_PARAMS = PPO_PARAMS + ('speed_scale', 'policy_file', 'load_on_start', 'workers')
+FIXED_PARAMS = PPO_PARAMS + ('speed_scale', 'normalize_obs', 'policy_file', 'load_on_start',
+                             'workers')
 """Parameters that only act when the agent is built."""
 
 
@@ -83,6 +84,8 @@ class AgentNodeParams:
     """How long a step waits for its reward before it is acted on without it."""
     speed_scale: float = OnlineConfig.measurement_scale[2]
     """Multiplier of the speed measurement (m/s) in the policy input: 1 / v_max."""
+    normalize_obs: bool = OnlineConfig.normalize_obs
+    """Normalise observations by running statistics (OnlineConfig.normalize_obs)."""
     workers: int = 1
     """Rollout workers to act for: 1 = today's topics; N > 1 = the loops under /w0 ... /wN-1,
     one PPO stream each. `mode` and `eval_action` then switch worker 0 (the one that
@@ -124,7 +127,8 @@ class AgentNode(Node):
                                                warn=self.get_logger().warning,
                                                workers=p.workers)
         else:
-            ppo, online = agent_configs({**learning, 'speed_scale': p.speed_scale})
+            ppo, online = agent_configs({**learning, 'speed_scale': p.speed_scale,
+                                         'normalize_obs': p.normalize_obs})
             self.agent = OnlineAgent(ppo, online, p.mode, warn=self.get_logger().warning,
                                      workers=p.workers)
         ppo = self.agent.ppo
