@@ -210,6 +210,9 @@ class EpisodeRecord:
     contact_steps: int = 0
     """States of the episode in contact (intensity > collision_threshold), step 0 included;
     the share of states in contact is contact_steps / (steps + 1)."""
+    worker: int = 0
+    """The rollout worker that ran it (0 with one worker, and for rows from before the
+    column)."""
 
     def __post_init__(self):
         self.termination = parse_enum(Termination, self.termination)
@@ -370,6 +373,7 @@ class EpisodeTracker:
         wall_time_s: float = 0.0,
         total_steps: int = 0,
         eval_action: str = '',
+        worker: int = 0,
     ) -> EpisodeRecord:
         """The finished episode's record (raises if it has not ended)."""
         if not self.done:
@@ -399,4 +403,5 @@ class EpisodeTracker:
             total_steps=int(total_steps),
             eval_action=str(eval_action),
             contact_steps=self.contact_steps,
+            worker=int(worker),
         )

@@ -3,12 +3,16 @@
 The CSV columns are the fields of `EpisodeRecord`, in order. Floats are written with
 `repr`, so a row reads back bit-identical. Appending is resume-safe: `MetricsWriter`
 checks the header of an existing file, drops a partial last line left by a crash, and
-`truncate_after` drops rows a resumed run will redo.
+`truncate_after` drops rows a resumed run will redo. Files from before the later columns
+(LATER_COLUMNS) read with their defaults, and a resumed run's writer rewrites such a
+file with the current header before appending. Rows come in the order episodes ended:
+with several workers that is not the order of their numbers.
 """
 
 import csv
 import io
 import os
+from collections.abc import Collection
 from dataclasses import fields
 from pathlib import Path
 
@@ -21,7 +25,7 @@ METRICS_FILE = 'metrics.csv'
 COLUMNS = EpisodeRecord.field_names()
 # Columns added after files were first written: a file without them still reads (their
 # defaults), so published metrics stay plottable.
-LATER_COLUMNS = {'total_steps': 0, 'eval_action': '', 'contact_steps': 0}
+LATER_COLUMNS = {'total_steps': 0, 'eval_action': '', 'contact_steps': 0, 'worker': 0}
 _TYPES = {ROW_NAMES.get(f.name, f.name): f.type for f in fields(EpisodeRecord)}
 _TRUE = {'1', 'true', 'True'}
 _FALSE = {'0', 'false', 'False'}
@@ -84,10 +88,14 @@ class MetricsWriter:
             header = _header_of(self.path)
             if header is not None:
                 if tuple(header) != COLUMNS:
-                    raise MetricsError(
-                        f'{self.path}: columns {header} differ from this code version: '
-                        f'{list(COLUMNS)}; write to a new run directory'
-                    )
+                    if not _older_columns(header):
+                        raise MetricsError(
+                            f'{self.path}: columns {header} differ from this code version: '
+                            f'{list(COLUMNS)}; write to a new run directory'
+                        )
+                    # A run from before the later columns, resumed: its rows get their
+                    # defaults, so the file keeps one header.
+                    _rewrite(self.path, read_records(self.path))
                 write_header = False
             _drop_partial_last_line(self.path)
         self._file = self.path.open('a', newline='')
@@ -109,6 +117,17 @@ class MetricsWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _older_columns(header: list[str]) -> bool:
+    """The header of an older file: this version's columns but some later ones."""
+    missing = [c for c in COLUMNS if c not in header]
+    return (all(c in LATER_COLUMNS for c in missing)
+            and list(header) == [c for c in COLUMNS if c in header])
+
+
+def _rewrite(path: Path, records: list[EpisodeRecord]) -> None:
+    atomic_write_text(path, ','.join(COLUMNS) + '\n' + ''.join(_row_text(r) for r in records))
 
 
 def _drop_partial_last_line(path: Path) -> None:
@@ -142,19 +161,22 @@ def read_records(path: str | os.PathLike) -> list[EpisodeRecord]:
     return records
 
 
-def truncate_after(path: str | os.PathLike, episodes_done: int) -> int:
-    """Keep only rows with episode < episodes_done (a resumed run redoes the rest).
+def truncate_after(path: str | os.PathLike, episodes_done: int,
+                   drop: Collection[int] = ()) -> int:
+    """Keep only rows with episode < episodes_done and not in `drop` (a resume redoes them).
 
+    `drop`: episodes that were in flight at the save (`CurriculumState.lost_episodes`).
     Returns how many rows were dropped. A missing file drops nothing.
     """
     path = Path(path)
     if not path.exists():
         return 0
     records = read_records(path)
-    keep = [r for r in records if r.episode < episodes_done]
+    drop = set(drop)
+    keep = [r for r in records if r.episode < episodes_done and r.episode not in drop]
     if len(keep) == len(records) and path.read_bytes().endswith(b'\n'):
         return 0
-    atomic_write_text(path, ','.join(COLUMNS) + '\n' + ''.join(_row_text(r) for r in keep))
+    _rewrite(path, keep)
     return len(records) - len(keep)
 
 

@@ -145,9 +145,11 @@ def series(run: Run, spec: FigureSpec,
     """(training-episode count, value) of the run's episodes of the figure's kind.
 
     `action` keeps only the evaluation episodes of that evaluation action (None: all).
+    In x order: with several workers metrics.csv holds episodes as they ended.
     """
-    chosen = [r for r in run.records if r.evaluation == spec.evaluation
-              and (action is None or r.eval_action == action)]
+    chosen = sorted((r for r in run.records if r.evaluation == spec.evaluation
+                     and (action is None or r.eval_action == action)),
+                    key=lambda r: r.train_episode)
     x = np.array([r.train_episode for r in chosen], dtype=float)
     y = np.array([float(getattr(r, spec.field)) for r in chosen], dtype=float)
     return x, y

@@ -723,11 +723,16 @@ GRID_POINTS = 300
 
 def seed_curve(run: SeedRun, spec: CurveSpec, x_field: str,
                smoothing: float) -> tuple[np.ndarray, np.ndarray]:
-    """(x, EMA-smoothed y) of one seed's episodes of the curve's kind, in episode order."""
+    """(x, EMA-smoothed y) of one seed's episodes of the curve's kind, in x order.
+
+    (metrics.csv is in the order episodes ended, which with several workers is not the
+    order of their training index.)
+    """
     from curla_trainer.plots import ema_tensorboard
 
-    chosen = [r for r in run.records if r.evaluation == spec.evaluation
-              and (not spec.evaluation or r.eval_action == spec.action)]
+    chosen = sorted((r for r in run.records if r.evaluation == spec.evaluation
+                     and (not spec.evaluation or r.eval_action == spec.action)),
+                    key=lambda r: getattr(r, x_field))
     x = np.array([getattr(r, x_field) for r in chosen], dtype=float)
     y = np.array([float(getattr(r, spec.field)) for r in chosen], dtype=float)
     return x, ema_tensorboard(y, smoothing)

@@ -393,13 +393,13 @@ def test_metrics_without_total_steps_read_as_zero(tmp_path):
         writer.write(record)
     header, row = path.read_text().splitlines()
     # A file from before total_steps (and the later columns): the first 18 columns only.
-    assert COLUMNS[18:] == ('total_steps', 'eval_action', 'contact_steps')
+    assert COLUMNS[18:] == ('total_steps', 'eval_action', 'contact_steps', 'worker')
     assert set(LATER_COLUMNS) == set(COLUMNS[18:])
     old = tmp_path / 'old.csv'
     old.write_text(','.join(header.split(',')[:18]) + '\n' + ','.join(row.split(',')[:18])
                    + '\n')
     back, = read_records(old)
-    assert (back.total_steps, back.eval_action, back.contact_steps) == (0, '', 0)
+    assert (back.total_steps, back.eval_action, back.contact_steps, back.worker) == (0, '', 0, 0)
     assert {**back.as_row(), 'total_steps': 500, 'contact_steps': 3} == record.as_row()
 
 

@@ -98,3 +98,51 @@ def test_tensorboard_scalars(tmp_path):
     assert [(e.step, e.value) for e in train] == [(0, 0.25)]
     ev = acc.Scalars('eval/laps')
     assert [(e.step, e.value) for e in ev] == [(10, 1.5)]
+
+
+REPO = __import__('pathlib').Path(__file__).resolve().parents[1]
+PUBLISHED = sorted((REPO / 'docs' / 'results').rglob('metrics.csv'))
+
+
+@pytest.mark.parametrize('path', PUBLISHED, ids=lambda p: str(p.relative_to(REPO)))
+def test_published_metrics_from_before_the_worker_column_read_and_plot(path, tmp_path):
+    from curla_trainer.plots import FIGURES, load_run, series
+
+    header = path.read_text().splitlines()[0].split(',')
+    assert 'worker' not in header  # written before the column: they must keep reading
+    records = read_records(path)
+    assert records and all(r.worker == 0 for r in records)
+    run = load_run(path.parent)
+    assert run.records == records
+    for spec in FIGURES:
+        x, _ = series(run, spec)
+        assert (x[1:] >= x[:-1]).all()
+
+
+def test_appending_to_a_file_without_the_later_columns_upgrades_it(tmp_path):
+    path = tmp_path / 'metrics.csv'
+    with MetricsWriter(path) as w:
+        w.write(make_record(0, total_steps=100, eval_action='', contact_steps=2, worker=0))
+    header, row = path.read_text().splitlines()
+    old = len(COLUMNS) - 2  # a file from before contact_steps and worker
+    path.write_text(','.join(header.split(',')[:old]) + '\n'
+                    + ','.join(row.split(',')[:old]) + '\n')
+    with MetricsWriter(path) as w:  # a resumed run of the new code appends to it
+        w.write(make_record(1, worker=0))
+    assert path.read_text().splitlines()[0] == ','.join(COLUMNS)
+    back = read_records(path)
+    assert [(r.episode, r.contact_steps, r.worker) for r in back] == [(0, 0, 0), (1, 0, 0)]
+    # other columns are still refused
+    bad = tmp_path / 'bad.csv'
+    bad.write_text('episode,laps\n0,0.5\n')
+    with pytest.raises(MetricsError, match='differ from this code version'):
+        MetricsWriter(bad)
+
+
+def test_truncate_drops_the_lost_episodes_too(tmp_path):
+    path = tmp_path / 'metrics.csv'
+    with MetricsWriter(path) as w:
+        for i in (1, 0, 3, 2, 4):  # several workers: rows in the order episodes ended
+            w.write(make_record(i, worker=i % 2))
+    assert truncate_after(path, 4, drop=[0]) == 2
+    assert [(r.episode, r.worker) for r in read_records(path)] == [(1, 1), (3, 1), (2, 0)]

@@ -84,7 +84,8 @@ def read_steps(reader: BagReader) -> tuple[list[Step], dict[int, dict]]:
 def _context(summary: Mapping, episode: int, evaluation: bool) -> dict:
     """The record fields the bag does not measure, from the trainer's summary."""
     defaults = {'train_episode': 0, 'agent': '', 'stage': 0, 'seed': 0, 'traffic': 0,
-                'start_s': 0.0, 'wall_time_s': 0.0, 'total_steps': 0, 'eval_action': ''}
+                'start_s': 0.0, 'wall_time_s': 0.0, 'total_steps': 0, 'eval_action': '',
+                'worker': 0}
     out = {k: summary.get(k, v) for k, v in defaults.items()}
     out['episode'] = int(summary.get('episode', episode))
     out['evaluation'] = bool(summary.get('eval', evaluation))
