@@ -35,8 +35,40 @@ reached (as the reference code does: 50 m, kept across episodes, wrapped at the 
 length); `StartPolicy.LAP_START` turns it off. Evaluation always starts at the lap start.
 
 The whole state is a JSON-able dict (`Curriculum.to_dict` / `from_dict`) for `--resume`.
+
+Workers (several lockstep loops feeding one learner, each running its own episode): the
+schedule serves episodes in flight at once. `next_episode(worker)` is what that worker
+would start now, `begin(plan)` starts it, `report(..., worker=)` counts it when it ends, in
+any order between workers. The rules, each the one-worker rule read for N:
+
+- Episodes are numbered in order of start (`begin`); a training episode's index, and so its
+  seed `base_seed + index`, is fixed at its start. Plans and records carry the worker.
+- Evaluation rounds run on worker 0 only, one episode after another as soon as it is free;
+  the other workers keep getting training plans meanwhile (the agent acts for worker 0
+  with a snapshot of the policy taken at the round's start, so a round's episodes carry
+  the training counts of its start: `round_start`). The counters that make a round due
+  (`eval_every` training episodes, `eval_every_steps` training steps) count finished
+  training episodes and steps of all workers.
+- The step budget counts the steps of all training workers: a training episode is cut when
+  the finished training steps plus the steps of every training episode in flight reach
+  `total_steps` (`steps_left_for`; a state not ending its episode promises one more step),
+  so the run trains exactly `total_steps`. Once no step is left to promise, or every
+  training episode of an episode budget has started, no worker gets a training plan
+  (None; worker 0 still gets an owed round's episodes) while those in flight finish. The
+  run is finished when the budget is used, no round is owed and nothing is in flight.
+- The start checkpoint is shared: any training episode's progress moves it; each episode in
+  flight keeps the start it began at.
+- A switch (fixed at a step or episode count, or gated by evaluation rounds) happens when
+  the finished counters reach it and applies to plans started after it.
+- Resume: the saved state counts finished episodes only. Episodes in flight at the save are
+  lost (nothing of them was counted) and the workers start fresh ones. Lost numbers (and
+  training indices) above every finished one are given again; one below a finished
+  episode's stays a gap (`lost_episodes`: a metrics row it may have written after the save
+  is dropped on resume). With one worker nothing is in flight at a checkpoint, and all of
+  this is the sequential schedule, plan for plan.
 """
 
+import copy
 import json
 import math
 from dataclasses import asdict, dataclass, field
@@ -265,6 +297,8 @@ class EpisodePlan:
     eval_action: str = ''
     """The evaluation action of this episode ('expected' or 'mean'); '' in training, and
     in an evaluation schedule that names none (the agent's own setting)."""
+    worker: int = 0
+    """The rollout worker that runs it (0 with one; evaluations always run on 0)."""
 
     def step_reward(self, config: RewardConfig = DEFAULT_CONFIG) -> StepReward:
         """The reward function of this episode."""
@@ -275,7 +309,7 @@ class EpisodePlan:
         return dict(
             episode=self.episode, train_episode=self.train_episode, agent=self.agent,
             stage=self.stage, evaluation=self.evaluation, seed=self.seed, traffic=self.traffic,
-            start_s=self.start_s, eval_action=self.eval_action,
+            start_s=self.start_s, eval_action=self.eval_action, worker=self.worker,
         )
 
 
@@ -285,6 +319,8 @@ class StartPoints:
     Positions are metres of arc length from the lap start, unwrapped (the 50 m checkpoints
     go on counting past the lap line, as the reference code's waypoint index does); the
     start handed to the sim is wrapped into [0, track_length_m) when the length is known.
+    `advance` moves the checkpoint for any episode given its start, so several episodes in
+    flight share one checkpoint; `begin_episode` / `observe` do it for one episode at a time.
     """
 
     def __init__(
@@ -310,16 +346,18 @@ class StartPoints:
 
     def start_for(self, evaluation: bool) -> float:  # mirrors the plan field
         """Where the next episode starts (wrapped), without starting it."""
+        return self._wrap(self.unwrapped_start(evaluation))
+
+    def unwrapped_start(self, evaluation: bool) -> float:
+        """Where an episode starting now starts, unwrapped (what `advance` takes)."""
         if evaluation or self.policy is StartPolicy.LAP_START:
             return 0.0
-        return self._wrap(self.checkpoint_s)
+        return self.checkpoint_s
 
     def begin_episode(self, evaluation: bool) -> float:
         """Start an episode; returns its start_s."""
         self._training = not evaluation
-        self._episode_start_s = 0.0 if evaluation else self.checkpoint_s
-        if self.policy is StartPolicy.LAP_START:
-            self._episode_start_s = 0.0
+        self._episode_start_s = self.unwrapped_start(evaluation)
         return self.start_for(evaluation)
 
     def observe(self, laps: float) -> float:
@@ -328,8 +366,18 @@ class StartPoints:
         Needs the track length (laps -> metres); without it this is a no-op.
         Returns the (unwrapped) checkpoint.
         """
-        if self._training and self.track_length_m is not None and math.isfinite(laps):
-            reached = self._episode_start_s + laps * self.track_length_m
+        if self._training:
+            self.advance(self._episode_start_s, laps)
+        return self.checkpoint_s
+
+    def advance(self, start_s: float, laps: float) -> float:
+        """A training episode that started at unwrapped `start_s` has driven `laps`.
+
+        Moves the checkpoint to the last one that episode reached, if further; needs the
+        track length (a no-op without it). Returns the (unwrapped) checkpoint.
+        """
+        if self.track_length_m is not None and math.isfinite(laps):
+            reached = start_s + laps * self.track_length_m
             checkpoint = math.floor(reached / self.spacing_m) * self.spacing_m
             self.checkpoint_s = max(self.checkpoint_s, checkpoint)
         return self.checkpoint_s
@@ -358,10 +406,46 @@ class CurriculumState:
     """Unwrapped training start checkpoint, m."""
     train_steps: int = 0
     """Environment steps (transitions) of the finished training episodes."""
+    episodes_started: int = 0
+    """Episodes started (the next episode's number); below episodes_done only in a state
+    from before the field, which means no episode was lost."""
+    train_started: int = 0
+    """Training episodes started (the next training index, so the next seed)."""
+    lost_episodes: list[int] = field(default_factory=list)
+    """Episodes in flight at the save whose numbers stay used (a finished episode has a
+    higher one): a resumed run drops their metrics rows. Only several workers lose any."""
+
+    def __post_init__(self):
+        self.episodes_started = max(int(self.episodes_started), self.episodes_done)
+        self.train_started = max(int(self.train_started), self.train_done)
+
+
+SEQUENTIAL_FIELDS = ('episodes_started', 'train_started', 'lost_episodes')
+"""CurriculumState fields a state file holds only when an episode was lost (several
+workers): without them the started counters are the finished ones, so a one-worker run
+writes the same trainer_state.json as before the fields existed."""
+
+
+@dataclass
+class Flight:
+    """An episode in flight: started (`Curriculum.begin`), not reported yet."""
+
+    plan: EpisodePlan
+    """The plan it runs."""
+    start_s: float
+    """Its start, unwrapped (the checkpoint rule measures its progress from here)."""
+    states: int = 0
+    """Training states fed (`observe_laps`): one per step done or, for the last state,
+    promised (a state that does not end the episode is followed by one more step)."""
 
 
 class Curriculum:
-    """One agent's schedule: `next_episode()`, then `report(record)` when it ends."""
+    """One agent's schedule: `next_episode(worker)`, `begin(plan)`, `report(...)` at its end.
+
+    With several workers the episodes of different workers are in flight at once; see the
+    module docstring for the rules. With one worker (worker 0) this is the sequential
+    schedule: each plan is begun and reported before the next is asked for.
+    """
 
     saves_checkpoints = True
     """The trainer checkpoints the agent along this schedule (not when only evaluating)."""
@@ -380,6 +464,9 @@ class Curriculum:
             self.config.start_policy, self.config.checkpoint_spacing_m, track_length_m,
             self.state.checkpoint_s,
         )
+        self._flights: dict[int, Flight] = {}
+        self._round_start: tuple[int, int] | None = None
+        """(train_done, train_steps) when the round in progress began (None: no round)."""
         self._apply_fixed_switch()
 
     @classmethod
@@ -415,16 +502,57 @@ class Curriculum:
         return self.state.train_done >= self.config.train_episodes
 
     @property
+    def in_flight(self) -> dict[int, EpisodePlan]:
+        """The plans begun and not reported yet, by worker."""
+        return {worker: flight.plan for worker, flight in self._flights.items()}
+
+    @property
     def finished(self) -> bool:
         """All training episodes (or steps) and the evaluations they earned are done."""
-        return self.training_done and not self.eval_due
+        return self.training_done and not self.eval_due and not self._flights
+
+    @property
+    def round_start(self) -> tuple[int, int]:
+        """(training episodes, training steps) done when the round in progress began.
+
+        The current counts when no round is in progress. A round evaluates the policy of
+        its start (the agent's snapshot) while other workers train on, so its episodes all
+        carry these counts. A round resumed half done starts over from the resume's counts
+        with the rest of its episodes.
+        """
+        return self._round_start or (self.state.train_done, self.state.train_steps)
+
+    def _promised_steps(self, but: int | None = None) -> int:
+        """Training steps of the episodes in flight (done or promised), `but` one worker's."""
+        return sum(f.states for w, f in self._flights.items()
+                   if w != but and not f.plan.evaluation)
 
     @property
     def steps_left(self) -> int | None:
-        """Step budget: training steps the next training episode may take; None without one."""
+        """Step budget: training steps a training episode started now may take; None without."""
         if not self.config.step_budget:
             return None
-        return max(self.config.total_steps - self.state.train_steps, 0)
+        return max(self.config.total_steps - self.state.train_steps - self._promised_steps(), 0)
+
+    def steps_left_for(self, worker: int) -> int | None:
+        """Step budget: transitions `worker`'s training episode may have in all; None without.
+
+        The budget less the finished training steps and the other episodes in flight's: the
+        episode is cut at the state whose index reaches it (`EpisodeTracker` step limit).
+        Other workers' steps shrink it as they come, so the trainer asks at every state.
+        """
+        if not self.config.step_budget:
+            return None
+        left = (self.config.total_steps - self.state.train_steps
+                - self._promised_steps(but=worker))
+        return max(left, 0)
+
+    @property
+    def _training_left(self) -> bool:
+        """A training episode may start now: budget steps (or episodes) not yet promised."""
+        if self.config.step_budget:
+            return self.steps_left > 0
+        return self.state.train_started < self.config.train_episodes
 
     def progress(self, record) -> str:
         """How far the run is after `record`, for the progress line."""
@@ -442,12 +570,22 @@ class Curriculum:
         if due:
             self.state.switched_at = self.state.train_done
 
-    def next_episode(self) -> EpisodePlan | None:
-        """The next episode to run (None when finished); asking twice gives the same plan."""
+    def next_episode(self, worker: int = 0) -> EpisodePlan | None:
+        """The episode `worker` would start now (None: nothing for it); changes nothing.
+
+        Asking twice gives the same plan, and a worker with an episode in flight gets that
+        one. Worker 0 runs the evaluation rounds; any worker gets training while training
+        is left. Begin a plan before asking for another worker's: the next one's number
+        and seed depend on it.
+        """
+        if worker in self._flights:
+            return self._flights[worker].plan
         if self.finished:
             return None
         state, agent, cfg = self.state, self.agent, self.config
-        is_eval = self.eval_due
+        is_eval = worker == 0 and self.eval_due
+        if not is_eval and not self._training_left:
+            return None
         stage = self.stage
         eval_action = ''
         if is_eval:
@@ -459,10 +597,10 @@ class Curriculum:
             j = (state.evals_done - done) // len(actions) + done % cfg.eval_episodes
             seed = cfg.base_seed + EVAL_SEED_OFFSET + j
         else:
-            seed = cfg.base_seed + state.train_done
+            seed = cfg.base_seed + state.train_started
         return EpisodePlan(
-            episode=state.episodes_done,
-            train_episode=state.train_done,
+            episode=state.episodes_started,
+            train_episode=self.round_start[0] if is_eval else state.train_started,
             evaluation=is_eval,
             eval_index=state.evals_done,
             agent=agent.name,
@@ -474,28 +612,69 @@ class Curriculum:
             start_s=self.starts.start_for(is_eval),
             start_policy=StartPolicy.LAP_START if is_eval else self.config.start_policy,
             eval_action=eval_action,
+            worker=int(worker),
         )
 
     def begin(self, plan: EpisodePlan) -> None:
-        """Tell the start-point rule an episode starts (call before feeding its steps)."""
-        self.starts.begin_episode(plan.evaluation)
+        """Start `plan` on its worker (call before feeding its steps); fixes its number.
 
-    def observe_laps(self, laps: float) -> None:
-        """Feed a step's laps (moves the training checkpoint; no-op in evaluation)."""
-        self.state.checkpoint_s = self.starts.observe(laps)
+        `plan` must be what `next_episode(plan.worker)` gives now; beginning the worker's
+        episode in flight again restarts it (same plan and start, its steps forgotten).
+        """
+        flight = self._flights.get(plan.worker)
+        if flight is not None:
+            if flight.plan != plan:
+                raise CurriculumError(
+                    f'worker {plan.worker} runs episode {flight.plan.episode}; report it '
+                    f'before beginning episode {plan.episode}')
+            flight.states = 0
+            return
+        expected = self.next_episode(plan.worker)
+        if plan != expected:
+            raise CurriculumError(
+                f'episode {plan.episode} (worker {plan.worker}) is not the plan for that '
+                f'worker now ({None if expected is None else expected.episode}); ask '
+                'next_episode() again and begin that')
+        self._flights[plan.worker] = Flight(plan, self.starts.unwrapped_start(plan.evaluation))
+        self.state.episodes_started += 1
+        if not plan.evaluation:
+            self.state.train_started += 1
+        elif self._round_start is None:
+            self._round_start = (self.state.train_done, self.state.train_steps)
+
+    def observe_laps(self, laps: float, worker: int = 0) -> None:
+        """Feed a training state's laps: moves the shared checkpoint, counts the step.
+
+        A no-op in evaluation and for a worker with nothing begun.
+        """
+        flight = self._flights.get(worker)
+        if flight is None or flight.plan.evaluation:
+            return
+        flight.states += 1
+        self.state.checkpoint_s = self.starts.advance(flight.start_s, laps)
 
     def report(self, episode: int, evaluation: bool, laps: float,
-               steps: int = 0) -> None:
-        """Count a finished episode (pass the record's episode, evaluation, laps and steps)."""
-        plan = self.next_episode()
+               steps: int = 0, worker: int = 0) -> None:
+        """Count a finished episode (pass the record's episode, evaluation, laps and steps).
+
+        It must be `worker`'s episode in flight, or, with nothing begun there, the plan
+        `next_episode(worker)` gives (a caller that does not `begin`).
+        """
+        plan = self.next_episode(worker)
         if plan is None or plan.episode != episode or plan.evaluation != bool(evaluation):
             raise CurriculumError(
                 f'report of episode {episode} (evaluation={evaluation}) does not match the plan '
-                f'{None if plan is None else (plan.episode, plan.evaluation)}'
-            )
+                f'{None if plan is None else (plan.episode, plan.evaluation)} of worker '
+                f'{worker}')
+        if worker not in self._flights:
+            self.begin(plan)
+        del self._flights[worker]
+        self._count(plan, laps, steps)
+
+    def _count(self, plan: EpisodePlan, laps: float, steps: int) -> None:
         state = self.state
         state.episodes_done += 1
-        if evaluation:
+        if plan.evaluation:
             state.evals_done += 1
             state.round_laps.append(float(laps))
             if len(state.round_laps) >= self.config.round_episodes:
@@ -503,6 +682,7 @@ class Curriculum:
                 state.eval_round_laps.append(sum(last_pass) / len(last_pass))
                 state.round_laps = []
                 state.eval_rounds_done += 1
+                self._round_start = None
                 self._maybe_gate_switch()
         else:
             state.train_done += 1
@@ -523,13 +703,41 @@ class Curriculum:
 
     # -- serialization ----------------------------------------------------------------
 
+    def saved_state(self) -> CurriculumState:
+        """The state a resumed run starts from: the finished episodes', nothing in flight.
+
+        The episodes in flight are lost. Their numbers (and training indices) at the top of
+        the started ones are given again; a lost number below a finished episode's stays
+        used, listed in `lost_episodes`.
+        """
+        state = copy.deepcopy(self.state)
+        flying = {f.plan.episode for f in self._flights.values()}
+        while state.episodes_started - 1 in flying:
+            state.episodes_started -= 1
+        state.lost_episodes = sorted(e for e in flying if e < state.episodes_started)
+        training = {f.plan.train_episode for f in self._flights.values()
+                    if not f.plan.evaluation}
+        while state.train_started - 1 in training:
+            state.train_started -= 1
+        return state
+
     def to_dict(self) -> dict:
-        """JSON-able snapshot: agent name, config and counters."""
+        """JSON-able snapshot for a resume: agent name, config and `saved_state()`.
+
+        The started counters and lost episodes are written only when an episode was lost
+        (SEQUENTIAL_FIELDS).
+        """
+        state = self.saved_state()
+        data = asdict(state)
+        if (state.episodes_started == state.episodes_done
+                and state.train_started == state.train_done and not state.lost_episodes):
+            for name in SEQUENTIAL_FIELDS:
+                del data[name]
         return {
             'version': STATE_VERSION,
             'agent': self.agent.name,
             'config': self.config.to_dict(),
-            'state': asdict(self.state),
+            'state': data,
         }
 
     def to_json(self) -> str:
@@ -597,9 +805,11 @@ class EvalSchedule(Curriculum):
         """'eval 2/5' for the progress line."""
         return f'eval {record.episode + 1}/{self.episodes}'
 
-    def next_episode(self) -> EpisodePlan | None:
-        """The next evaluation episode (None when all are done)."""
-        if self.finished:
+    def next_episode(self, worker: int = 0) -> EpisodePlan | None:
+        """The next evaluation episode (None when all are done); worker 0 runs them all."""
+        if worker in self._flights:
+            return self._flights[worker].plan
+        if self.finished or worker != 0:
             return None
         j = self.state.evals_done
         return EpisodePlan(
@@ -609,12 +819,6 @@ class EvalSchedule(Curriculum):
             start_policy=StartPolicy.LAP_START, eval_action=self.action,
         )
 
-    def report(self, episode: int, evaluation: bool, laps: float,
-               steps: int = 0) -> None:
-        """Count a finished evaluation episode."""
-        plan = self.next_episode()
-        if plan is None or plan.episode != episode or not evaluation:
-            raise CurriculumError(f'report of episode {episode} (evaluation={evaluation}) does '
-                                  'not match the evaluation schedule')
+    def _count(self, plan: EpisodePlan, laps: float, steps: int) -> None:
         self.state.episodes_done += 1
         self.state.evals_done += 1

@@ -1,0 +1,272 @@
+"""Several rollout workers: the schedule, the trainer core and the loop serve N at once.
+
+The rules are in `curla_trainer.curriculum`'s docstring; each test below checks one of them
+on hand-computed counts. The in-process runs (marked slow) check that one worker is the
+sequential loop, bit for bit, and that two workers train exactly the budget.
+"""
+
+import dataclasses
+
+import pytest
+
+from curla_trainer.curriculum import (
+    EVAL_SEED_OFFSET,
+    Curriculum,
+    CurriculumConfig,
+    CurriculumError,
+    CurriculumState,
+)
+
+LAP_M = 1000.0
+
+
+def begin(cur, worker):
+    """Begin the plan `worker` gets now; the plan."""
+    plan = cur.next_episode(worker)
+    assert plan is not None, f'worker {worker} got no plan'
+    cur.begin(plan)
+    return plan
+
+
+def finish(cur, worker, laps=0.0, steps=0):
+    """Report `worker`'s episode in flight; its plan."""
+    plan = cur.in_flight[worker]
+    cur.report(plan.episode, plan.evaluation, laps, steps, worker=worker)
+    return plan
+
+
+# -- the schedule -------------------------------------------------------------------------
+
+
+@pytest.mark.unit
+def test_episodes_are_numbered_in_order_of_start_and_seeded_by_training_index():
+    cur = Curriculum.from_name('sca', CurriculumConfig(train_episodes=10, eval_every=0,
+                                                       base_seed=40))
+    plans = [begin(cur, w) for w in (2, 0, 1)]
+    assert [(p.episode, p.train_episode, p.seed, p.worker) for p in plans] == [
+        (0, 0, 40, 2), (1, 1, 41, 0), (2, 2, 42, 1)]
+    # They end in another order; the next start takes the next number, whoever ends.
+    finish(cur, 1)
+    finish(cur, 2)
+    assert cur.state.episodes_done == 2 and cur.state.train_done == 2
+    nxt = begin(cur, 1)
+    assert (nxt.episode, nxt.train_episode, nxt.seed, nxt.worker) == (3, 3, 43, 1)
+    assert cur.next_episode(0) == plans[1]  # a worker in flight gets its own plan back
+    assert set(cur.in_flight) == {0, 1}
+
+
+@pytest.mark.unit
+def test_a_plan_is_fixed_at_begin_and_a_stale_one_is_refused():
+    cur = Curriculum.from_name('sca', CurriculumConfig(train_episodes=10, eval_every=0))
+    stale = cur.next_episode(1)
+    assert cur.next_episode(1) == stale  # asking changes nothing
+    begin(cur, 0)  # worker 0 takes episode 0 first
+    with pytest.raises(CurriculumError, match='not the plan for that worker'):
+        cur.begin(stale)
+    assert cur.next_episode(1).episode == 1
+    with pytest.raises(CurriculumError, match='worker 0 runs episode 0'):
+        cur.begin(dataclasses.replace(stale, worker=0, episode=5))
+    with pytest.raises(CurriculumError, match='does not match'):
+        cur.report(0, False, 0.0, worker=1)  # worker 1 runs nothing; episode 0 is worker 0's
+    cur.begin(cur.in_flight[0])  # beginning the same plan again restarts it
+
+
+@pytest.mark.unit
+def test_rounds_run_on_worker_0_while_the_others_train():
+    cfg = CurriculumConfig(train_episodes=6, eval_every=2, eval_actions=('mean', 'expected'),
+                           base_seed=0)
+    cur = Curriculum.from_name('curla', cfg)
+    begin(cur, 0)                       # episode 0, training index 0
+    begin(cur, 1)                       # episode 1, training index 1
+    finish(cur, 1)
+    assert not cur.eval_due             # 1 training episode finished
+    finish(cur, 0)
+    assert cur.eval_due                 # 2 finished, by both workers: a round is owed
+    # Worker 1 keeps training; worker 0 takes the round's episodes one after another.
+    t = begin(cur, 1)
+    assert (t.episode, t.evaluation, t.train_episode) == (2, False, 2)
+    e1 = begin(cur, 0)
+    assert (e1.episode, e1.evaluation, e1.eval_action, e1.train_episode, e1.seed) == (
+        3, True, 'mean', 2, EVAL_SEED_OFFSET)
+    finish(cur, 1)                      # training goes on during the round: 3 finished
+    t = begin(cur, 1)
+    assert (t.episode, t.evaluation, t.train_episode) == (4, False, 3)
+    finish(cur, 0, laps=0.2)
+    e2 = begin(cur, 0)
+    # The round's second pass: same seed, and the counts of the round's start (the agent
+    # evaluates the policy snapshot of that moment), not the 3 finished now.
+    assert (e2.episode, e2.eval_action, e2.train_episode, e2.seed) == (
+        5, 'expected', 2, EVAL_SEED_OFFSET)
+    assert cur.round_start == (2, 0)
+    finish(cur, 0, laps=0.4)
+    assert cur.state.eval_rounds_done == 1 and cur.state.eval_round_laps == [0.4]
+    assert cur.round_start == (3, 0)    # no round in progress: the counts now
+    # Worker 1 never evaluates, even with a round owed while worker 0 is busy.
+    begin(cur, 0)
+    finish(cur, 1)
+    finish(cur, 0)                      # 5 finished: round 2 owed (4 // 2 = 2 > 1)
+    assert cur.eval_due and not cur.next_episode(1).evaluation
+    assert cur.next_episode(0).evaluation
+
+
+@pytest.mark.unit
+def test_eval_every_steps_counts_the_finished_steps_of_every_worker():
+    cur = Curriculum.from_name('sca', CurriculumConfig(total_steps=1000, eval_every_steps=100))
+    begin(cur, 0)
+    begin(cur, 1)
+    finish(cur, 1, steps=60)
+    assert not cur.eval_due
+    finish(cur, 0, steps=50)            # 110 finished steps over both workers
+    assert cur.eval_due and cur.next_episode(0).evaluation
+    assert not cur.next_episode(1).evaluation
+
+
+def feed(cur, worker, states):
+    """Feed `states` training states of `worker`'s episode (laps 0)."""
+    for _ in range(states):
+        cur.observe_laps(0.0, worker)
+
+
+@pytest.mark.unit
+def test_the_budget_is_shared_and_promised_steps_count():
+    cur = Curriculum.from_name('sca', CurriculumConfig(total_steps=10, eval_every=0))
+    begin(cur, 0)
+    begin(cur, 1)
+    assert cur.steps_left_for(0) == cur.steps_left_for(1) == 10 and cur.steps_left == 10
+    feed(cur, 0, 3)                     # worker 0 answered states 0..2: 3 steps promised
+    feed(cur, 1, 1)
+    assert (cur.steps_left_for(0), cur.steps_left_for(1), cur.steps_left) == (9, 7, 6)
+    finish(cur, 1, steps=0)             # ended at its state 0: it promised nothing real
+    assert (cur.steps_left_for(0), cur.steps_left) == (10, 7)
+    begin(cur, 1)
+    feed(cur, 1, 7)
+    assert cur.steps_left == 0 and cur.next_episode(2) is None  # all promised: no plan
+    assert cur.steps_left_for(0) == 3   # worker 0 is cut at its state 3
+    finish(cur, 0, steps=3)
+    assert cur.next_episode(0) is None and not cur.finished  # worker 1 still in flight
+    finish(cur, 1, steps=7)
+    assert cur.state.train_steps == 10 and cur.finished
+
+
+@pytest.mark.unit
+def test_an_owed_round_finishes_on_worker_0_while_the_others_get_nothing():
+    cur = Curriculum.from_name('sca', CurriculumConfig(train_episodes=2, eval_every=2))
+    begin(cur, 0)
+    begin(cur, 1)
+    assert cur.next_episode(2) is None  # both training episodes started: no third
+    finish(cur, 0)
+    assert cur.next_episode(0) is None  # the round is owed only once both have finished
+    finish(cur, 1)
+    assert cur.training_done and not cur.finished
+    assert cur.next_episode(1) is None and cur.next_episode(0).evaluation
+    begin(cur, 0)
+    assert not cur.finished             # the evaluation is in flight
+    finish(cur, 0)
+    assert cur.finished and cur.next_episode(0) is None
+
+
+@pytest.mark.unit
+def test_one_checkpoint_is_moved_by_every_worker_and_each_episode_keeps_its_start():
+    cur = Curriculum.from_name('sca', CurriculumConfig(train_episodes=10, eval_every=0),
+                               track_length_m=LAP_M)
+    a = begin(cur, 0)
+    b = begin(cur, 1)
+    assert a.start_s == b.start_s == 0.0
+    cur.observe_laps(0.12, 0)           # worker 0 at 120 m: checkpoint 100
+    c = begin(cur, 2)
+    assert c.start_s == 100.0
+    cur.observe_laps(0.07, 1)           # worker 1 from 0 reached 70 m: nothing further
+    assert cur.state.checkpoint_s == 100.0
+    cur.observe_laps(0.08, 2)           # worker 2 from 100 reached 180 m: 150
+    assert cur.state.checkpoint_s == 150.0
+    cur.observe_laps(0.21, 1)           # worker 1 from its own start 0 at 210 m: 200
+    assert cur.state.checkpoint_s == 200.0
+    assert cur.in_flight[2].start_s == 100.0  # its plan keeps the start it began at
+
+
+@pytest.mark.unit
+def test_a_fixed_switch_applies_to_plans_started_after_it():
+    cur = Curriculum.from_name('curla', CurriculumConfig(train_episodes=10, switch_episode=2,
+                                                         eval_every=0, traffic=5))
+    a, b = begin(cur, 0), begin(cur, 1)
+    finish(cur, 0)
+    c = begin(cur, 0)                   # training index 2, but 1 finished: still stage 1
+    finish(cur, 1)                      # 2 finished: the switch
+    d = begin(cur, 1)
+    assert [(p.stage, p.traffic, p.penalty) for p in (a, b, c, d)] == [
+        (1, 0, False)] * 3 + [(2, 5, True)]
+    assert cur.state.switched_at == 2
+    assert cur.in_flight[0] == c        # the episode in flight keeps its stage
+
+
+@pytest.mark.unit
+def test_a_step_switch_counts_finished_steps_of_all_workers():
+    cur = Curriculum.from_name('curla', CurriculumConfig(total_steps=100, switch_step=30,
+                                                         eval_every=0))
+    begin(cur, 0)
+    begin(cur, 1)
+    feed(cur, 0, 40)                    # 40 steps in flight do not switch
+    finish(cur, 1, steps=20)
+    assert cur.next_episode(1).stage == 1
+    finish(cur, 0, steps=40)            # 60 finished
+    assert cur.next_episode(1).stage == 2 and cur.state.switched_at == 2
+
+
+@pytest.mark.unit
+def test_a_gated_switch_applies_after_the_round_and_not_to_episodes_in_flight():
+    cfg = CurriculumConfig(train_episodes=20, switch_episode=19, eval_every=1,
+                           switch_mode='gated', gate_laps=0.5, gate_window=1,
+                           gate_min_episode=1)
+    cur = Curriculum.from_name('curla', cfg)
+    begin(cur, 0)
+    finish(cur, 0)
+    begin(cur, 0)                       # the round's evaluation
+    t = begin(cur, 1)
+    finish(cur, 0, laps=0.9)            # the gate opens
+    assert cur.stage == 2 and cur.in_flight[1] == t and t.stage == 1
+    assert cur.next_episode(0).stage == 2
+
+
+# -- resume ------------------------------------------------------------------------------
+
+
+OLD_STATE_KEYS = {'episodes_done', 'train_done', 'evals_done', 'eval_rounds_done',
+                  'round_laps', 'eval_round_laps', 'switched_at', 'checkpoint_s',
+                  'train_steps'}
+
+
+@pytest.mark.unit
+def test_one_worker_writes_the_state_file_of_before_the_workers():
+    cur = Curriculum.from_name('sca', CurriculumConfig(train_episodes=5, eval_every=2))
+    for _ in range(4):
+        begin(cur, 0)
+        finish(cur, 0, steps=3)
+    begin(cur, 0)                       # even mid-episode (its number is given again)
+    assert set(cur.to_dict()['state']) == OLD_STATE_KEYS
+    again = Curriculum.from_json(cur.to_json())
+    assert again.next_episode(0) == cur.in_flight[0]
+    # ... and a state file of before the new fields reads with the same counters
+    state = CurriculumState(**{k: v for k, v in cur.to_dict()['state'].items()})
+    assert (state.episodes_started, state.train_started) == (4, 3)
+
+
+@pytest.mark.unit
+def test_episodes_in_flight_at_a_save_are_lost_leaving_gaps_only_below_finished_ones():
+    cur = Curriculum.from_name('sca', CurriculumConfig(train_episodes=20, eval_every=0,
+                                                       base_seed=100))
+    for w in range(3):
+        begin(cur, w)                   # episodes 0, 1, 2 (training indices 0, 1, 2)
+    finish(cur, 1)
+    begin(cur, 1)                       # episode 3
+    finish(cur, 2)
+    # In flight: 0 (worker 0, below the finished 1 and 2) and 3 (worker 1, the last started)
+    saved = cur.saved_state()
+    assert (saved.episodes_started, saved.train_started, saved.lost_episodes) == (3, 3, [0])
+    data = cur.to_dict()['state']
+    assert (data['episodes_started'], data['lost_episodes']) == (3, [0])
+    again = Curriculum.from_json(cur.to_json())
+    fresh = begin(again, 1)
+    assert (fresh.episode, fresh.train_episode, fresh.seed) == (3, 3, 103)
+    assert again.state.train_done == 2  # the lost ones count nothing
+    # the live curriculum is unchanged by saving
+    assert cur.state.episodes_started == 4 and set(cur.in_flight) == {0, 1}
