@@ -270,6 +270,19 @@ class EpisodeTracker:
         self.laps = 0.0
         self.reason: Termination | None = None
 
+    def set_step_limit(self, step_limit: int | None) -> None:
+        """Change the budget limit of `reset` for the states still to come.
+
+        With several workers the steps left in the run's budget shrink while an episode
+        runs (the others' steps count too), so the trainer sets it before every state.
+        """
+        self._limit = step_limit
+
+    @property
+    def step_limit(self) -> int | None:
+        """The budget limit in force: transitions after which the episode ends (BUDGET)."""
+        return self._limit
+
     @property
     def done(self) -> bool:
         """True once the episode has ended."""

@@ -1,10 +1,16 @@
 """The trainer core: runs the curriculum's episodes one lockstep step at a time (no ROS).
 
-Both the trainer node and the in-process loop drive this class: `next_plan()` says what
-the next episode is, `begin(plan)` starts it, `on_step(status, stamp_ns)` turns each
-state's status into (reward, done) and, on the last state, the episode's record, which is
-written to metrics.csv and TensorBoard and counted by the curriculum. `save_state()` /
-`TrainerCore.resume()` make a run continue with the same counters and stage.
+Both the trainer node and the in-process loop drive this class: `next_plan(worker)` says
+what that worker's next episode is, `begin(plan)` starts it, `on_step(status, stamp_ns,
+worker)` turns each state's status into (reward, done) and, on the last state, the
+episode's record, which is written to metrics.csv and TensorBoard and counted by the
+curriculum. `save_state()` / `TrainerCore.resume()` make a run continue with the same
+counters and stage.
+
+Workers: with `workers` > 1 each worker has its own episode (plan, tracker, reward
+function, step count), and calls for different workers may come interleaved in any order,
+as a node receives them; the curriculum's module docstring has the schedule's rules. One
+worker (worker 0, the default everywhere) is the sequential loop, call for call.
 """
 
 import json
@@ -35,7 +41,7 @@ from curla_trainer.episode import (
 )
 from curla_trainer.errors import ConfigError
 from curla_trainer.metrics import METRICS_FILE, MetricsWriter, TensorBoardLogger, truncate_after
-from curla_trainer.rewards import DEFAULT_CONFIG, RewardConfig
+from curla_trainer.rewards import DEFAULT_CONFIG, RewardConfig, StepReward
 
 STATE_FILE = 'trainer_state.json'
 
@@ -58,10 +64,14 @@ class TrainerConfig:
     """Write TensorBoard scalars under runs/NAME/tb."""
     track: str = DEFAULT_TRACK
     """Track the sim drives (recorded in the episode summaries for bag analysis)."""
+    workers: int = 1
+    """Rollout workers whose episodes run at once (each its own sim loop; one learner)."""
 
     def __post_init__(self):
         if self.checkpoint_every < 1:
             raise ConfigError(f'checkpoint_every must be >= 1, got {self.checkpoint_every}')
+        if int(self.workers) != self.workers or self.workers < 1:
+            raise ConfigError(f'workers must be an integer >= 1, got {self.workers}')
 
 
 _CUR, _RULES = CurriculumConfig, EpisodeRules
@@ -117,6 +127,9 @@ class TrainerParams:
     """> 0: run only this many evaluation episodes (`curla drive`)."""
     eval_actions: tuple[str, ...] = _CUR.eval_actions
     """Evaluation actions, one pass each per round: expected and/or mean."""
+    workers: int = 1
+    """Rollout workers: simulator loops feeding one learner (SB3's n_envs); more than one
+    runs in-process only for now."""
 
     def __post_init__(self):
         coerce_fields(self)
@@ -157,16 +170,21 @@ def trainer_config(p: dict, switches_eval_action: bool = False) -> TrainerConfig
         agent=t.agent, curriculum=curriculum, reward=reward,
         rules=EpisodeRules(max_steps=t.max_episode_steps,
                            laps_to_finish=float(t.laps)),
-        checkpoint_every=t.checkpoint_every, track=t.track,
+        checkpoint_every=t.checkpoint_every, track=t.track, workers=t.workers,
     )
 
 
 def progress_line(record: EpisodeRecord, curriculum: Curriculum, states: int,
-                  wall_s: float) -> str:
-    """The one line per episode that `curla train`, `eval` and `drive` print."""
+                  wall_s: float, workers: int = 1) -> str:
+    """The one line per episode that `curla train`, `eval` and `drive` print.
+
+    With several workers it names the record's worker after the kind.
+    """
     kind = 'eval ' if record.evaluation else 'train'
     if record.evaluation and record.eval_action == 'mean':
         kind = 'eval mean'  # the paper's greedy clip(mean); plain 'eval' is E[clip(a)]
+    if workers > 1:
+        kind = f'{kind} w{record.worker}'
     return (f'episode {record.episode:>5} [{kind}] {curriculum.progress(record)} '
             f'stage {record.stage} '
             f'laps {record.laps:6.3f} {record.avg_speed_kmh:5.1f} km/h '
@@ -233,16 +251,32 @@ class SettleGate:
         return self.opened
 
 
+@dataclass
+class _Episode:
+    """One worker's episode in the trainer: what `begin` set up, what its states update."""
+
+    plan: EpisodePlan
+    tracker: EpisodeTracker
+    reward_fn: StepReward
+    train_steps_at_start: int
+    """The run's training steps when it began, or when its evaluation round began (an
+    evaluation's record keeps this count: the policy it evaluates)."""
+    step_limit: int | None = None
+    """The budget limit in force at its last state (the episode summary carries it)."""
+    step: int = 0
+    """States fed so far."""
+
+
 class TrainerCore:
-    """Curriculum + episode rules + reward + metrics for one run."""
+    """Curriculum + episode rules + reward + metrics for one run (`config.workers` loops)."""
 
     def __init__(self, config: TrainerConfig, track_length_m: float,
                  run_dir: str | os.PathLike | None = None, curriculum: Curriculum | None = None):
         self.config = config
+        self.workers = int(config.workers)
         self.track_name = config.track
         self.curriculum = curriculum or Curriculum.from_name(
             config.agent, config.curriculum, track_length_m=track_length_m)
-        self.tracker = EpisodeTracker(config.rules)
         self.run_dir = Path(run_dir) if run_dir is not None else None
         self._metrics = self._tb = None
         if self.run_dir is not None:
@@ -250,17 +284,19 @@ class TrainerCore:
             self._metrics = MetricsWriter(self.run_dir / METRICS_FILE)
             if config.tensorboard:
                 self._tb = TensorBoardLogger(self.run_dir / 'tb')
-        self.plan: EpisodePlan | None = None
-        self._reward_fn = None
-        self._step_limit: int | None = None
-        self._step = 0
+        self._episodes: dict[int, _Episode] = {}
+        """Each worker's current (or, once ended, last) episode."""
         self._t_start = time.time()
         self.records: list[EpisodeRecord] = []
 
     @classmethod
     def resume(cls, config: TrainerConfig, track_length_m: float,
                run_dir: str | os.PathLike) -> 'TrainerCore':
-        """Continue a run from its saved state; metrics rows after it are dropped."""
+        """Continue a run from its saved state; metrics rows after it are dropped.
+
+        So are the rows of episodes that were in flight at the save (several workers:
+        `CurriculumState.lost_episodes`); the run goes on with fresh episodes.
+        """
         run_dir = Path(run_dir)
         path = run_dir / STATE_FILE
         if not path.exists():
@@ -272,96 +308,152 @@ class TrainerCore:
         # resumed run may also be extended (a larger train_episodes).
         curriculum = Curriculum(saved.agent, config.curriculum, saved.state, track_length_m)
         if (run_dir / METRICS_FILE).exists():
-            truncate_after(run_dir / METRICS_FILE, curriculum.state.episodes_done)
+            truncate_after(run_dir / METRICS_FILE, curriculum.state.episodes_started,
+                           drop=curriculum.state.lost_episodes)
         return cls(config, track_length_m, run_dir, curriculum)
 
     # --- episodes --------------------------------------------------------------------
     @property
     def finished(self) -> bool:
-        """True once the curriculum has no episode left."""
+        """True once the curriculum has no episode left and none is in flight."""
         return self.curriculum.finished
 
-    def next_plan(self) -> EpisodePlan | None:
-        """The next episode (None when the run is finished)."""
-        return self.curriculum.next_episode()
+    @property
+    def plan(self) -> EpisodePlan | None:
+        """Worker 0's running episode (None between episodes)."""
+        return self.plan_of(0)
+
+    def plan_of(self, worker: int) -> EpisodePlan | None:
+        """A worker's running episode (None between episodes)."""
+        ep = self._episodes.get(worker)
+        return None if ep is None or ep.tracker.done else ep.plan
+
+    def next_plan(self, worker: int = 0) -> EpisodePlan | None:
+        """The episode `worker` would start now (None: nothing for it, or the run is done).
+
+        Begin it before asking for another worker's (the curriculum numbers them at start).
+        """
+        self._check_worker(worker)
+        return self.curriculum.next_episode(worker)
 
     def begin(self, plan: EpisodePlan) -> None:
-        """Start `plan`'s episode: the next on_step is its state 0."""
-        self.plan = plan
-        self.curriculum.begin(plan)
-        self._step_limit = None if plan.evaluation else self.curriculum.steps_left
-        self.tracker.reset(step_limit=self._step_limit)
-        self._reward_fn = plan.step_reward(self.config.reward)
-        self._step = 0
+        """Start `plan`'s episode on `plan.worker`: its next on_step is the state 0.
 
-    def on_step(self, status: dict[str, float], stamp_ns: int) -> StepDecision:
-        """Reward and done for one state of the current episode (state 0 first)."""
-        if self.plan is None or self.tracker.done:
-            raise ConfigError('on_step() outside an episode; call begin(next_plan()) first')
+        Beginning a worker's running episode again restarts it (nothing of it counted).
+        """
+        self._check_worker(plan.worker)
+        self.curriculum.begin(plan)
+        limit = None if plan.evaluation else self.curriculum.steps_left_for(plan.worker)
+        tracker = EpisodeTracker(self.config.rules)
+        tracker.reset(step_limit=limit)
+        steps = (self.curriculum.round_start[1] if plan.evaluation
+                 else self.curriculum.state.train_steps)
+        self._episodes[plan.worker] = _Episode(
+            plan, tracker, plan.step_reward(self.config.reward), steps, limit)
+
+    def on_step(self, status: dict[str, float], stamp_ns: int, worker: int = 0) -> StepDecision:
+        """Reward and done for one state of `worker`'s episode (state 0 first)."""
+        ep = self._episodes.get(worker)
+        if ep is None or ep.tracker.done:
+            raise ConfigError(f'on_step() outside an episode of worker {worker}; call '
+                              f'begin(next_plan({worker})) first')
+        if not ep.plan.evaluation:
+            # The budget left shrinks with the other workers' steps: set it for this state.
+            ep.step_limit = self.curriculum.steps_left_for(worker)
+            ep.tracker.set_step_limit(ep.step_limit)
         base = step_status(status, stamp_ns, 0.0)
-        reason = self.tracker.check(base)
+        reason = ep.tracker.check(base)
         reward = 0.0
-        if self._step > 0:
-            reward = self._reward_fn(status['alpha'], status['d'], status['speed_kmh'],
-                                     status['collision_intensity'], terminal=reason)
-        outcome = self.tracker.step(base._replace(reward=reward))
-        if not self.plan.evaluation:
-            self.curriculum.observe_laps(base.laps)
-        self._step += 1
-        record = self._finish() if outcome.done else None
+        if ep.step > 0:
+            reward = ep.reward_fn(status['alpha'], status['d'], status['speed_kmh'],
+                                  status['collision_intensity'], terminal=reason)
+        outcome = ep.tracker.step(base._replace(reward=reward))
+        if not ep.plan.evaluation:
+            self.curriculum.observe_laps(base.laps, worker)
+        ep.step += 1
+        record = self._finish(ep) if outcome.done else None
         truncated = outcome.done and outcome.reason.bootstraps
         return StepDecision(reward, outcome.done, record, truncated)
 
-    def abort(self, reason: Termination = Termination.ABORTED) -> EpisodeRecord | None:
-        """End the current episode from outside (a stalled graph, Ctrl-C); returns its record."""
-        if self.plan is None or self.tracker.done or self._step == 0:
-            return None
-        self.tracker.abort(reason)
-        return self._finish()
+    def abort(self, reason: Termination = Termination.ABORTED,
+              worker: int = 0) -> EpisodeRecord | None:
+        """End `worker`'s episode from outside (a stalled loop, Ctrl-C); returns its record.
 
-    def _finish(self) -> EpisodeRecord:
-        plan = self.plan
-        record = self.tracker.record(**plan.record_fields(),
-                                     wall_time_s=time.time() - self._t_start)
-        self.curriculum.report(record.episode, record.evaluation, record.laps, record.steps)
-        record.total_steps = self.curriculum.state.train_steps
+        None when it has no state yet (nothing to record: it stays begun, to be begun
+        again) or is not running.
+        """
+        ep = self._episodes.get(worker)
+        if ep is None or ep.tracker.done or ep.step == 0:
+            return None
+        ep.tracker.abort(reason)
+        return self._finish(ep)
+
+    def _finish(self, ep: _Episode) -> EpisodeRecord:
+        plan = ep.plan
+        record = ep.tracker.record(**plan.record_fields(),
+                                   wall_time_s=time.time() - self._t_start)
+        self.curriculum.report(record.episode, record.evaluation, record.laps, record.steps,
+                               worker=plan.worker)
+        # A training record counts the run's steps with its own; an evaluation keeps the
+        # count its round started at (the policy it evaluates).
+        record.total_steps = (ep.train_steps_at_start if plan.evaluation
+                              else self.curriculum.state.train_steps)
         if self._metrics is not None:
             self._metrics.write(record)
         if self._tb is not None:
             self._tb.log(record)
         self.records.append(record)
-        self.plan = None
         return record
+
+    def _check_worker(self, worker: int) -> None:
+        if not 0 <= worker < self.workers:
+            raise ConfigError(f'worker {worker} of a run of {self.workers} worker(s); valid: '
+                              f'0 to {self.workers - 1}')
 
     @property
     def checkpoint_due(self) -> bool:
-        """True right after every checkpoint_every-th finished episode, and at the end."""
+        """True right after every checkpoint_every-th finished episode, and at the end.
+
+        Ask right after an on_step or abort that returned a record. With several workers
+        the count is of every worker's finished episodes, and the state saved then counts
+        only those: the episodes still in flight are lost to a resume.
+        """
         if not self.curriculum.saves_checkpoints:
             return False
         done = self.curriculum.state.episodes_done
         return done > 0 and (done % self.config.checkpoint_every == 0 or self.finished)
 
     # --- persistence -----------------------------------------------------------------
-    def save_state(self) -> Path | None:
-        """Write the curriculum state atomically (call after the agent checkpoint)."""
+    def state_text(self) -> str:
+        """The trainer state as saved now (trainer_state.json's text)."""
+        return self.curriculum.to_json()
+
+    def save_state(self, text: str | None = None) -> Path | None:
+        """Write the trainer state atomically (call after the agent checkpoint).
+
+        `text` is a `state_text()` taken when the checkpoint was due: a caller that saves
+        the agent asynchronously while other workers go on saves the state of that moment.
+        """
         if self.run_dir is None:
             return None
         path = self.run_dir / STATE_FILE
-        atomic_write_text(path, self.curriculum.to_json())
+        atomic_write_text(path, self.curriculum.to_json() if text is None else text)
         return path
 
     def summary(self, record: EpisodeRecord, sim_episode: int | None = None) -> str:
         """The per-episode summary published on /trainer/episode (JSON).
 
         `sim_episode` is the sim's id of the episode's states (what status and reward
-        messages carry); it differs from `episode` after a restarted episode.
+        messages carry); it differs from `episode` after a restarted episode. Ask before
+        the record's worker begins its next episode: `step_limit` is its episode's last.
         """
         row = record.as_row()
         if sim_episode is not None:
             row['sim_episode'] = int(sim_episode)
         row['finished'] = self.finished
         row['rules'] = asdict(self.config.rules)
-        row['step_limit'] = self._step_limit
+        ep = self._episodes.get(record.worker)
+        row['step_limit'] = ep.step_limit if ep is not None else None
         row['track'] = self.track_name
         return json.dumps(row)
 

@@ -6,6 +6,7 @@ sequential loop, bit for bit, and that two workers train exactly the budget.
 """
 
 import dataclasses
+import json
 
 import pytest
 
@@ -16,6 +17,10 @@ from curla_trainer.curriculum import (
     CurriculumError,
     CurriculumState,
 )
+from curla_trainer.episode import EpisodeRules, Termination
+from curla_trainer.errors import ConfigError
+from curla_trainer.metrics import read_records
+from curla_trainer.trainer import STATE_FILE, TrainerConfig, TrainerCore
 
 LAP_M = 1000.0
 
@@ -270,3 +275,159 @@ def test_episodes_in_flight_at_a_save_are_lost_leaving_gaps_only_below_finished_
     assert again.state.train_done == 2  # the lost ones count nothing
     # the live curriculum is unchanged by saving
     assert cur.state.episodes_started == 4 and set(cur.in_flight) == {0, 1}
+
+
+def fake_status(k, laps_per_step=0.0005):
+    return {'alpha': 0.0, 'd': 0.0, 'speed_kmh': 36.0, 'collision_intensity': 0.0,
+            'laps': laps_per_step * k}
+
+
+class FakeLoops:
+    """Round-robin lockstep loops of fake states driving a TrainerCore (no sim, no agent)."""
+
+    def __init__(self, core):
+        self.core = core
+        self.k = {}
+
+    def start(self, worker):
+        plan = self.core.next_plan(worker)
+        if plan is not None:
+            self.core.begin(plan)
+            self.k[worker] = 0
+        return plan
+
+    def step(self, worker):
+        k = self.k[worker]
+        decision = self.core.on_step(fake_status(k), (1000 + k) * 50_000_000, worker=worker)
+        self.k[worker] = k + 1
+        if decision.done:
+            del self.k[worker]
+        return decision
+
+    def run(self, order=None):
+        """Step every worker in turn (or in `order`, cycled) until the run is finished."""
+        records = []
+        n = self.core.workers
+        order = order or list(range(n))
+        i = 0
+        while not self.core.finished:
+            w = order[i % len(order)]
+            i += 1
+            if w not in self.k and self.start(w) is None:
+                if i > 10_000:
+                    raise AssertionError('no worker can run')
+                continue
+            decision = self.step(w)
+            if decision.record is not None:
+                records.append(decision.record)
+        return records
+
+
+def core_config(workers, **cur):
+    cur = CurriculumConfig(**{'base_seed': 3, **cur})
+    return TrainerConfig(agent='curla', curriculum=cur, rules=EpisodeRules(max_steps=40),
+                         tensorboard=False, checkpoint_every=2, workers=workers)
+
+
+@pytest.mark.unit
+def test_core_cuts_at_the_shared_budget_exactly():
+    # Budget 100, step cap 40, two workers in lockstep: 40 + 40, then both are cut at
+    # 10 (20 steps left, 10 promised by each).
+    core = TrainerCore(core_config(2, total_steps=100, eval_every=0), LAP_M)
+    records = FakeLoops(core).run()
+    assert [(r.worker, r.steps, r.termination) for r in records] == [
+        (0, 40, Termination.STEP_CAP), (1, 40, Termination.STEP_CAP),
+        (0, 10, Termination.BUDGET), (1, 10, Termination.BUDGET)]
+    assert sum(r.steps for r in records) == 100 == core.curriculum.state.train_steps
+    assert [r.total_steps for r in records] == [40, 80, 90, 100]
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('workers, order', [(2, [0, 0, 1]), (3, [2, 0, 1, 1, 2, 2])])
+def test_core_trains_exactly_the_budget_whatever_the_interleaving(workers, order):
+    core = TrainerCore(core_config(workers, total_steps=157, eval_every_steps=50), LAP_M)
+    records = FakeLoops(core).run(order)
+    train = [r for r in records if not r.evaluation]
+    assert sum(r.steps for r in train) == 157 == core.curriculum.state.train_steps
+    assert {r.worker for r in records if r.evaluation} == {0}
+    assert {r.worker for r in train} == set(range(workers))
+    # episode numbers: every one started is reported once (none lost without a resume)
+    assert sorted(r.episode for r in records) == list(range(len(records)))
+    assert sorted(r.seed - 3 for r in train) == list(range(len(train)))
+    assert core.curriculum.state.eval_rounds_done == 157 // 50
+
+
+@pytest.mark.unit
+def test_core_refuses_a_worker_it_does_not_run_and_steps_outside_an_episode():
+    core = TrainerCore(core_config(2, train_episodes=3, eval_every=0), LAP_M)
+    with pytest.raises(ConfigError, match='valid: 0 to 1'):
+        core.next_plan(2)
+    with pytest.raises(ConfigError, match='outside an episode of worker 1'):
+        core.on_step(fake_status(0), 0, worker=1)
+    with pytest.raises(ConfigError, match='workers must be an integer >= 1'):
+        core_config(0)
+
+
+@pytest.mark.unit
+def test_a_record_summary_and_abort_are_per_worker():
+    core = TrainerCore(core_config(2, total_steps=60, eval_every=0), LAP_M)
+    loops = FakeLoops(core)
+    loops.start(0)
+    loops.start(1)
+    for _ in range(5):
+        loops.step(0)
+        loops.step(1)
+    record = core.abort(worker=1)
+    assert (record.worker, record.steps, record.termination) == (1, 4, Termination.ABORTED)
+    summary = json.loads(core.summary(record))
+    assert summary['worker'] == 1 and summary['step_limit'] == 55  # 60 less worker 0's 5
+    assert core.plan_of(1) is None and core.plan_of(0).episode == 0
+    assert core.abort(worker=1) is None
+
+
+@pytest.mark.unit
+def test_checkpoints_count_the_finished_episodes_of_every_worker(tmp_path):
+    core = TrainerCore(core_config(2, total_steps=200, eval_every=0), LAP_M, tmp_path)
+    loops = FakeLoops(core)
+    due = []
+    loops.start(0)
+    loops.start(1)
+    while not core.finished:
+        for w in (0, 1):
+            if w not in loops.k and loops.start(w) is None:
+                continue
+            if loops.step(w).record is not None:
+                due.append(core.checkpoint_due)
+    core.close()
+    assert due == [False, True, False, True, False, True]  # every 2nd of all, and the end
+
+
+@pytest.mark.unit
+def test_resume_drops_the_rows_of_lost_episodes_and_goes_on(tmp_path):
+    run = tmp_path / 'run'
+    config = core_config(2, total_steps=200, eval_every=0)
+    core = TrainerCore(config, LAP_M, run)
+    loops = FakeLoops(core)
+    loops.start(0)
+    for _ in range(10):
+        loops.step(0)                   # worker 0: episode 0 at state 10
+    loops.start(1)
+    while loops.step(1).record is None:  # worker 1: episode 1 to its 40-step cap
+        pass
+    assert core.checkpoint_due is False
+    core.save_state()                   # episode 0 is in flight: lost, below episode 1
+    while loops.step(0).record is None:  # it ends after the save: its row is written
+        pass
+    core.close()
+    assert [r.episode for r in read_records(run / 'metrics.csv')] == [1, 0]
+    state = json.loads((run / STATE_FILE).read_text())['state']
+    assert (state['episodes_started'], state['lost_episodes'], state['train_started']) == (
+        2, [0], 2)
+    again = TrainerCore.resume(config, LAP_M, run)
+    assert [r.episode for r in read_records(run / 'metrics.csv')] == [1]
+    records = FakeLoops(again).run()
+    again.close()
+    rows = read_records(run / 'metrics.csv')
+    assert [r.episode for r in rows] == [1] + [r.episode for r in records]
+    assert records[0].episode == 2 and records[0].seed == 3 + 2  # index 0's seed is skipped
+    assert sum(r.steps for r in rows) == 200
