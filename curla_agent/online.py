@@ -349,7 +349,7 @@ class OnlineAgent:
     # -- mode and persistence -------------------------------------------------------------
 
     def set_mode(self, mode: AgentMode | str, eval_action: str | None = None,
-                 worker: int = 0) -> StepOutcome:
+                 worker: int = 0, new_snapshot: bool = False) -> StepOutcome:
         """Switch a worker TRAIN / EVAL; its unfinished transition is dropped (chain cut).
 
         `eval_action` says how EVAL acts until the next `set_mode`: 'expected' (E[clip(a)])
@@ -358,6 +358,8 @@ class OnlineAgent:
         With several workers a worker entering EVAL acts with a snapshot of the networks
         as they are now, and the others no longer wait for its stream; a worker leaving
         TRAIN may so complete an update, whose metrics and released actions are returned.
+        A worker already in EVAL keeps its snapshot unless `new_snapshot` (the first
+        episode of an evaluation round: the round evaluates the policy of its start).
         """
         mode = parse_enum(AgentMode, mode)
         if eval_action not in EVAL_ACTIONS + ('', None):
@@ -370,7 +372,7 @@ class OnlineAgent:
             self._warn(f'worker {worker}: mode set while a step was held; it gets no action')
             wk.held = None
         if mode is AgentMode.EVAL and len(self.workers) > 1 and (
-                wk.mode is not mode or wk.snapshot is None):
+                wk.mode is not mode or wk.snapshot is None or new_snapshot):
             wk.snapshot = self.learner.snapshot()
         elif mode is AgentMode.TRAIN:
             wk.snapshot = None

@@ -8,6 +8,7 @@ sequential loop, bit for bit, and that two workers train exactly the budget.
 import dataclasses
 import json
 
+import numpy as np
 import pytest
 
 from curla_trainer.curriculum import (
@@ -431,3 +432,34 @@ def test_resume_drops_the_rows_of_lost_episodes_and_goes_on(tmp_path):
     assert [r.episode for r in rows] == [1] + [r.episode for r in records]
     assert records[0].episode == 2 and records[0].seed == 3 + 2  # index 0's seed is skipped
     assert sum(r.steps for r in rows) == 200
+
+
+# -- the agent's snapshot for a round ----------------------------------------------------
+
+
+@pytest.mark.unit
+def test_an_evaluating_worker_takes_a_new_snapshot_only_when_asked():
+    from curla_agent.online import AgentMode, OnlineAgent
+    from curla_agent.ppo import PPOConfig
+
+    tiny = PPOConfig(z_dim=4, n_measurements=3, pi_hidden=(8,), vf_hidden=(8,), horizon=3,
+                     batch_size=3, epochs=1, lr=1e-2)
+    a = OnlineAgent(tiny, workers=2)
+    lat, meas = np.arange(4, dtype=np.float32) / 4, np.array([0.1, 0.5, 20.0], np.float32)
+
+    def evaluation_episode(**mode):
+        """Worker 1's first action of a one-step evaluation episode."""
+        a.set_mode(AgentMode.EVAL, worker=1, **mode)
+        action = a.on_step(lat, meas, 0.0, False, 0, worker=1).action
+        a.on_step(lat, meas, 0.0, True, 1, worker=1)
+        return action
+
+    first = evaluation_episode()
+    for step in range(5):               # worker 0 alone learns: an update at its 3rd step
+        a.on_step(lat, meas, 1.0, False, step, worker=0)
+    assert a.learner.n_updates == 1
+    live = a.learner.act(np.concatenate([lat, meas * a._scale]), deterministic=True).action
+    assert not np.array_equal(live, first)
+    # the round's next episode: still the round's snapshot; a new round: the policy now
+    np.testing.assert_array_equal(evaluation_episode(), first)
+    np.testing.assert_array_equal(evaluation_episode(new_snapshot=True), live)
