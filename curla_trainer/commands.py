@@ -61,6 +61,9 @@ def _register_train(subparsers) -> None:
     parser.add_argument('--in-process', action='store_true',
                         help='run the same cores in this process, without ROS or a bag '
                              '(faster; the same episodes as the graph)')
+    parser.add_argument('--workers', type=int, metavar='N',
+                        help='rollout workers: N sims stepped round-robin, feeding one learner '
+                             "(SB3's n_envs; default 1); more than one needs --in-process")
     parser.add_argument('--resume', metavar='RUN_DIR', help='continue runs/NAME where it stopped')
     parser.add_argument('--params', metavar='YAML', help='params file (default: the shipped one)')
     parser.add_argument('--no-bag', action='store_true', help='do not record a bag')
@@ -85,7 +88,14 @@ def _train(args) -> int:
         'traffic': args.traffic, 'max_episode_steps': args.max_episode_steps,
         'track': args.track, 'total_steps': args.total_steps, 'switch_step': args.switch_step,
         'switch_fraction': args.switch_fraction, 'eval_every_steps': args.eval_every_steps,
+        'workers': args.workers,
     }
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f'--workers must be >= 1, got {args.workers}')
+    if args.workers is not None and args.workers > 1 and not args.in_process:
+        raise ConfigError(f'--workers {args.workers}: several workers run in-process only '
+                          'for now (the ROS graph version is not there yet); add '
+                          '--in-process, or train with one worker')
     if args.resume and any(v is not None for k, v in overrides.items()
                            if k not in ('train_episodes', 'total_steps', 'eval_every',
                                         'eval_every_steps')):
@@ -125,7 +135,9 @@ def _train(args) -> int:
     }, indent=2))
     print(f'curla train: {trainer["agent"]} for {launch.budget_text(trainer)} '
           f'-> {run_dir}' + (f', bag {bag_dir}' if bag_dir else '')
-          + (' (in-process)' if args.in_process else ''), flush=True)
+          + (' (in-process)' if args.in_process else '')
+          + (f', {trainer["workers"]} workers' if trainer.get('workers', 1) > 1 else ''),
+          flush=True)
     if args.in_process:
         from curla_trainer.inprocess import train
 

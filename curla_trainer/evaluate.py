@@ -160,8 +160,7 @@ def evaluate(source: AgentSource, episodes: int, track: str | None = None, traff
             if echo:
                 echo(progress_line(record, schedule, states, time.perf_counter() - t0))
     finally:
-        loop.core.close()
-        loop.world.close()
+        loop.close()
     return records
 
 

@@ -110,3 +110,11 @@ def test_trainer_parameters_are_fixed_once_started_except_the_stall_timeout(ros)
         assert not result.successful and 'finite and > 0' in result.reason
     assert trainer.set_parameters([Parameter('stall_timeout_s', value=3.0)])[0].successful
     assert trainer.p['stall_timeout_s'] == 3.0
+
+
+def test_trainer_node_refuses_several_workers(ros):
+    from curla_trainer.errors import ConfigError
+    from curla_trainer.ros.trainer_node import TrainerNode
+
+    with pytest.raises(ConfigError, match='the trainer node runs one worker for now'):
+        TrainerNode(context=ros.context, parameter_overrides=[Parameter('workers', value=2)])

@@ -463,3 +463,221 @@ def test_an_evaluating_worker_takes_a_new_snapshot_only_when_asked():
     # the round's next episode: still the round's snapshot; a new round: the policy now
     np.testing.assert_array_equal(evaluation_episode(), first)
     np.testing.assert_array_equal(evaluation_episode(new_snapshot=True), live)
+
+
+# -- the in-process loop -------------------------------------------------------------------
+
+
+class FakeWorld:
+    """A lockstep world whose ego drives at 36 km/h and leaves its lane by the seed's step.
+
+    Episodes of different lengths; it records the controls it gets.
+    """
+
+    def __init__(self):
+        from curla_sim.types import StepResult, VehicleStatus
+
+        self._result, self._status = StepResult, VehicleStatus
+        self.episode = -1
+        self.t_ns = 0
+        self.controls = []
+
+    def _res(self):
+        off = self.k >= 6 + self.seed % 7
+        status = self._status(steer=0.0, throttle=0.5, speed_mps=10.0, d=4.0 if off else 0.0,
+                              alpha=0.0, progress=0.0, laps=0.0005 * self.k,
+                              collision_intensity=0.0, collision_other=0, x=0.0, y=0.0, yaw=0.0)
+        return self._result(self.k, self.t_ns, np.zeros((2, 2, 3), np.uint8), status)
+
+    def reset(self, config):
+        self.episode += 1
+        self.seed, self.k = config.seed, 0
+        self.t_ns += 1_000_000_000
+        return self._res()
+
+    def step(self, control):
+        self.controls.append(control)
+        self.k += 1
+        self.t_ns += 50_000_000
+        return self._res()
+
+
+def fake_loop(workers, horizon=5, **cur):
+    from curla_agent.online import OnlineAgent
+    from curla_agent.ppo import PPOConfig
+    from curla_trainer.inprocess import WorkerLoop
+
+    tiny = PPOConfig(z_dim=4, n_measurements=3, pi_hidden=(8,), vf_hidden=(8,),
+                     horizon=horizon, batch_size=5, epochs=1)
+    agent = OnlineAgent(tiny, workers=workers)
+    core = TrainerCore(core_config(workers, **cur), LAP_M)
+    worlds = [FakeWorld() for _ in range(workers)]
+    return WorkerLoop(worlds, lambda image: np.full(4, 0.5, np.float32), agent, core)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('workers', [2, 3])
+def test_the_loop_steps_every_worker_and_trains_the_budget_exactly(workers):
+    loop = fake_loop(workers, total_steps=101, eval_every_steps=30,
+                     eval_actions=('mean', 'expected'))
+    records = []
+    states = loop.run(lambda record, n, wall: records.append((record, n)))
+    assert loop.core.finished
+    train = [r for r, _ in records if not r.evaluation]
+    assert sum(r.steps for r in train) == 101
+    assert {r.worker for r in train} == set(range(workers))
+    assert {r.worker for r, _ in records if r.evaluation} == {0}
+    assert states == sum(n for _, n in records) == sum(r.steps + 1 for r, _ in records)
+    # every transition of a world came from an action the agent gave for that world
+    assert [len(s.world.controls) for s in loop.slots] == [
+        sum(r.steps for r, _ in records if r.worker == k) for k in range(workers)]
+    agent = loop.agent
+    assert agent.learner.n_updates >= 101 // (5 * workers) - 1
+    assert not any(wk.held is not None for wk in agent.workers)
+
+
+@pytest.mark.unit
+def test_a_held_worker_waits_and_idle_workers_do_not_hold_the_others():
+    # 3 workers, horizon 5, a budget the first episodes use up: at the end one worker has
+    # no plan while another is held; the loop updates without it and the held one ends.
+    loop = fake_loop(3, horizon=5, total_steps=14, eval_every=0)
+    records = []
+    loop.run(lambda record, n, wall: records.append(record))
+    assert loop.core.finished
+    assert sum(r.steps for r in records) == 14
+    assert records[-1].termination is Termination.BUDGET
+
+
+@pytest.mark.unit
+def test_max_states_aborts_the_episodes_running_then():
+    loop = fake_loop(2, total_steps=1000, eval_every=0)
+    records = []
+    assert loop.run(lambda record, n, wall: records.append(record), max_states=15) == 15
+    assert records[-1].termination is Termination.ABORTED
+    assert all(s.plan is None for s in loop.slots)
+
+
+@pytest.mark.unit
+def test_the_loop_needs_a_world_per_worker_and_an_agent_for_as_many():
+    from curla_agent.online import OnlineAgent
+    from curla_agent.ppo import PPOConfig
+    from curla_trainer.inprocess import WorkerLoop
+
+    core = TrainerCore(core_config(2, train_episodes=1, eval_every=0), LAP_M)
+    with pytest.raises(ConfigError, match='1 worlds for a trainer of 2 workers'):
+        WorkerLoop([FakeWorld()], None, OnlineAgent(PPOConfig(), workers=2), core)
+    with pytest.raises(ConfigError, match='the agent acts for 1 workers'):
+        WorkerLoop([FakeWorld(), FakeWorld()], None, OnlineAgent(PPOConfig()), core)
+
+
+def sequential_train(params, run_dir):
+    """The in-process training of before the workers: `run_episode` after `run_episode`.
+
+    Checkpoints as `train` writes them.
+    """
+    from curla_trainer.inprocess import (
+        BEST_NAME,
+        CHECKPOINT_NAME,
+        BestEval,
+        build_loop,
+        run_episode,
+    )
+
+    checkpoint = run_dir / 'checkpoints' / CHECKPOINT_NAME
+    best = BestEval.load(run_dir / 'checkpoints' / BEST_NAME)
+    loop = build_loop(params, run_dir)
+    try:
+        while not loop.core.finished:
+            record, _ = run_episode(loop.world, loop.encoder, loop.agent, loop.core)
+            if record is None:
+                break
+            if record.evaluation and best.improves(record):
+                loop.agent.save(best.path.with_suffix('.pt'))
+                best.save(record)
+            if loop.core.checkpoint_due:
+                loop.agent.save(checkpoint)
+                loop.core.save_state()
+    finally:
+        loop.close()
+
+
+SHORT = {'total_steps': 400, 'max_episode_steps': 90, 'eval_every_steps': 150, 'seed': 7,
+         'traffic': 2, 'checkpoint_every': 3, 'track': 'oval', 'switch_fraction': 0.4}
+
+
+def short_params(run_dir, **overrides):
+    from curla_trainer import launch
+
+    params = launch.resolve(launch.load_yaml(launch.DEFAULT_PARAMS), None,
+                            {**SHORT, **overrides}, run_dir=run_dir, bag_dir=None,
+                            resume=False)
+    launch.node_params(params, 'curla_trainer')['eval_actions'] = ['mean', 'expected']
+    return params
+
+
+def rows_without_wall_time(run_dir):
+    return [{**r.as_row(), 'wall_time_s': 0.0} for r in read_records(run_dir / 'metrics.csv')]
+
+
+def same_checkpoint(a, b) -> bool:
+    import torch
+
+    def same(x, y):
+        if isinstance(x, dict):
+            return x.keys() == y.keys() and all(same(x[k], y[k]) for k in x)
+        if isinstance(x, list | tuple):
+            return len(x) == len(y) and all(same(i, j) for i, j in zip(x, y, strict=True))
+        if torch.is_tensor(x):
+            return torch.equal(x, y)
+        return x == y
+
+    return same(torch.load(a, weights_only=False), torch.load(b, weights_only=False))
+
+
+@pytest.mark.slow
+def test_one_worker_is_the_sequential_loop_bit_for_bit(tmp_path):
+    from curla_trainer.inprocess import train
+
+    old, new = tmp_path / 'sequential', tmp_path / 'workers'
+    sequential_train(short_params(old), old)
+    assert train(short_params(new), new, echo=lambda line: None) == 0
+    rows = rows_without_wall_time(new)
+    assert rows == rows_without_wall_time(old)
+    assert {r['worker'] for r in rows} == {0}
+    assert {r['eval'] for r in rows} == {True, False}  # both kinds, and the budget's cut:
+    assert rows[-1]['termination'] == 'budget' and rows[-1]['total_steps'] == 400
+    assert (new / STATE_FILE).read_text() == (old / STATE_FILE).read_text()
+    for name in ('agent.pt', 'best.pt'):
+        assert same_checkpoint(new / 'checkpoints' / name, old / 'checkpoints' / name), name
+
+
+@pytest.mark.slow
+def test_two_workers_in_process_train_exactly_the_budget(tmp_path):
+    from curla_trainer.inprocess import train
+
+    run = tmp_path / 'run'
+    lines = []
+    assert train(short_params(run, workers=2), run, echo=lines.append) == 0
+    rows = read_records(run / 'metrics.csv')
+    train_rows = [r for r in rows if not r.evaluation]
+    assert {r.worker for r in train_rows} == {0, 1}
+    assert {r.worker for r in rows if r.evaluation} == {0}
+    assert sum(r.steps for r in train_rows) == 400
+    assert max(r.total_steps for r in rows) == 400
+    assert sorted(r.episode for r in rows) == list(range(len(rows)))
+    assert any('[train w1]' in line for line in lines) and lines[-1] == 'run finished'
+    state = json.loads((run / STATE_FILE).read_text())['state']
+    assert state['train_steps'] == 400 and state['episodes_done'] == len(rows)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('argv, message', [
+    (['--workers', '2'], 'run in-process only for now (the ROS graph version is not there'),
+    (['--workers', '0', '--in-process'], '--workers must be >= 1'),
+])
+def test_curla_train_refuses_several_workers_over_the_graph(tmp_path, capsys, argv, message):
+    from curla_trainer.cli import main
+
+    code = main(['train', '--run', 'x', '--runs-dir', str(tmp_path)] + argv)
+    assert code == 1 and message in capsys.readouterr().err
+    assert not (tmp_path / 'x').exists()  # refused before anything was written

@@ -112,6 +112,9 @@ class TrainerNode(Node):
         if problem:
             raise ConfigError(problem)
         config = trainer_config(p, switches_eval_action=True)  # sets the agent's eval_action
+        if config.workers != 1:
+            raise ConfigError(f'workers {config.workers}: the trainer node runs one worker '
+                              'for now; several run in-process (curla train --in-process)')
         length = get_track(p['track']).length
         run_dir = p['run_dir'] or None
         if p['resume']:
