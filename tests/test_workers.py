@@ -538,14 +538,29 @@ def test_the_loop_steps_every_worker_and_trains_the_budget_exactly(workers):
 
 @pytest.mark.unit
 def test_a_held_worker_waits_and_idle_workers_do_not_hold_the_others():
-    # 3 workers, horizon 5, a budget the first episodes use up: at the end one worker has
-    # no plan while another is held; the loop updates without it and the held one ends.
-    loop = fake_loop(3, horizon=5, total_steps=14, eval_every=0)
+    # 3 workers, horizon 4, budget 59: worker 0 is held (its stream full) when workers 1
+    # and 2 are cut at the budget with their streams short of full. No step is left, so
+    # they get no plan and their streams never fill: the loop updates without them, and
+    # worker 0 takes its last step (its episode ends at the budget's point, off-lane).
+    loop = fake_loop(3, horizon=4, total_steps=59, eval_every=0)
+    released = []
+    release = loop.agent.release_stalled
+
+    def spy(*args, **kwargs):
+        released.append(release(*args, **kwargs))
+        return released[-1]
+
+    loop.agent.release_stalled = spy
     records = []
     loop.run(lambda record, n, wall: records.append(record))
+    loop.agent.release_stalled = release
     assert loop.core.finished
-    assert sum(r.steps for r in records) == 14
-    assert records[-1].termination is Termination.BUDGET
+    assert [(r.worker, r.steps, r.termination.value) for r in records] == [
+        (0, 9, 'off_lane'), (1, 10, 'off_lane'), (2, 11, 'off_lane'), (1, 6, 'off_lane'),
+        (2, 7, 'off_lane'), (1, 3, 'budget'), (2, 1, 'budget'), (0, 12, 'off_lane')]
+    assert sum(r.steps for r in records) == 59
+    assert len(released) == 1 and [k for k, _ in released[0].released] == [0]
+    assert released[0].metrics is not None  # one update over the partial streams
 
 
 @pytest.mark.unit
