@@ -184,7 +184,7 @@ def progress_line(record: EpisodeRecord, curriculum: Curriculum, states: int,
     if record.evaluation and record.eval_action == 'mean':
         kind = 'eval mean'  # the paper's greedy clip(mean); plain 'eval' is E[clip(a)]
     if workers > 1:
-        kind = f'{kind} w{record.worker}'
+        kind = f'{kind.rstrip()} w{record.worker}'
     return (f'episode {record.episode:>5} [{kind}] {curriculum.progress(record)} '
             f'stage {record.stage} '
             f'laps {record.laps:6.3f} {record.avg_speed_kmh:5.1f} km/h '
