@@ -221,6 +221,9 @@ class EpisodeRecord:
     contact_steps: int = 0
     """States of the episode in contact (intensity > collision_threshold), step 0 included;
     the share of states in contact is contact_steps / (steps + 1)."""
+    worker: int = 0
+    """The rollout worker that ran it (0 with one worker, and for rows from before the
+    column)."""
 
     def __post_init__(self):
         self.termination = parse_enum(Termination, self.termination)
@@ -279,6 +282,19 @@ class EpisodeTracker:
         self.episode_return = 0.0
         self.laps = 0.0
         self.reason: Termination | None = None
+
+    def set_step_limit(self, step_limit: int | None) -> None:
+        """Change the budget limit of `reset` for the states still to come.
+
+        With several workers the steps left in the run's budget shrink while an episode
+        runs (the others' steps count too), so the trainer sets it before every state.
+        """
+        self._limit = step_limit
+
+    @property
+    def step_limit(self) -> int | None:
+        """The budget limit in force: transitions after which the episode ends (BUDGET)."""
+        return self._limit
 
     @property
     def done(self) -> bool:
@@ -386,6 +402,7 @@ class EpisodeTracker:
         wall_time_s: float = 0.0,
         total_steps: int = 0,
         eval_action: str = '',
+        worker: int = 0,
     ) -> EpisodeRecord:
         """The finished episode's record (raises if it has not ended)."""
         if not self.done:
@@ -415,4 +432,5 @@ class EpisodeTracker:
             total_steps=int(total_steps),
             eval_action=str(eval_action),
             contact_steps=self.contact_steps,
+            worker=int(worker),
         )
