@@ -15,3 +15,7 @@ sb3norm:
   curla_agent: {action_distribution: linear, weight_init: orthogonal, normalize_obs: true}
 betanorm:
   curla_agent: {action_distribution: beta, weight_init: orthogonal, normalize_obs: true}
+sb3bound:
+  # sb3param with the bound loss: a linear mean that leaves the box is pulled back, where
+  # sb3param and sb3norm parked for good with the throttle mean below 0.
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1}

@@ -477,3 +477,36 @@ def test_advantage_normalisation_makes_updates_affine_invariant(norm, invariant)
         weights.append(torch.cat([p.detach().reshape(-1) for p in learner.model.parameters()]))
     same = torch.allclose(weights[0], weights[1], rtol=1e-4, atol=1e-6)
     assert same is invariant
+
+
+@pytest.mark.unit
+def test_bound_loss_brings_a_linear_mean_back_into_the_box():
+    # A throttle mean far below the box: every sample clips to 0, so no reward can depend
+    # on it and only noise moves it, both ways; the bound term pulls it up. Same seed, same
+    # rewards, with and without the term.
+    def run(coef):
+        cfg = dataclasses.replace(TINY, action_distribution='linear', weight_init='orthogonal',
+                                  bound_coef=coef, lr=1e-2)
+        learner = PPOLearner(cfg)
+        with torch.no_grad():
+            learner.model.mean_head.bias[1] = -3.0
+        obs = np.ones(6, np.float32)
+        for _ in range(5):
+            for t in range(cfg.horizon):
+                act = learner.act(obs)
+                assert act.action[1] == 0.0
+                learner.add(obs, act.raw_action, act.log_prob, act.value, 1.0 + 0.1 * t,
+                            done=False)
+            learner.update(obs)
+        return float(learner.model.mean(torch.from_numpy(obs)[None])[0, 1])
+
+    free, bounded = run(0.0), run(0.1)
+    assert free < -2.0 and bounded > free + 0.5, (free, bounded)
+
+
+@pytest.mark.unit
+def test_bound_coef_needs_the_linear_mean():
+    with pytest.raises(ConfigError, match='linear mean only'):
+        dataclasses.replace(TINY, bound_coef=0.1)
+    with pytest.raises(ConfigError, match='bound_coef must be >= 0'):
+        dataclasses.replace(TINY, action_distribution='linear', bound_coef=-1.0)

@@ -116,6 +116,12 @@ class PPOConfig:
     reference code), over each minibatch ('minibatch', SB3 and CleanRL), or not ('none')."""
     adam_eps: float = 1e-8
     """Adam's epsilon (the reference code's TF default 1e-8; SB3 and CleanRL use 1e-5)."""
+    bound_coef: float = 0.0
+    """Weight of a penalty on the linear mean outside the action box: bound_coef times the
+    mean over a minibatch of the squared distance of each mean component beyond [low,
+    high] (rl_games' bounds loss; not in the reference; 'linear' only). Where the mean
+    has left the box every sample clips to the same bound, so no sample says that the
+    other side pays and nothing brings the mean back: the screened car parked for good."""
 
     def __post_init__(self):
         coerce_fields(self)
@@ -142,6 +148,11 @@ class PPOConfig:
              f'every action_low must be < action_high, got {self.action_low} '
              f'and {self.action_high}'),
             (self.adam_eps > 0.0, f'adam_eps must be > 0, got {self.adam_eps}'),
+            (self.bound_coef >= 0.0, f'bound_coef must be >= 0, got {self.bound_coef}'),
+            (self.bound_coef == 0.0 or self.action_distribution is ActionDistribution.LINEAR,
+             f'bound_coef applies to the linear mean only, not to '
+             f'{self.action_distribution.value!r} (its mean cannot leave the box, or it is '
+             'not in action units)'),
             (len(self.pi_hidden) >= 1 and len(self.vf_hidden) >= 1
              and min(self.pi_hidden + self.vf_hidden) >= 1,
              f'pi_hidden and vf_hidden need >= 1 layer of >= 1 unit, got {self.pi_hidden} '

@@ -56,6 +56,11 @@ def ppo_loss(model: ActorCritic, obs: torch.Tensor, actions: torch.Tensor,
     value_loss = ((model.value(obs) - returns) ** 2).mean()
     entropy = dist.entropy().sum(-1).mean()
     loss = policy_loss + config.value_coef * value_loss - config.entropy_coef * entropy
+    if config.bound_coef > 0.0:
+        # the linear mean beyond the box: squared distance past each bound, per component
+        below = torch.clamp(model.action_center - model.action_half_range - dist.mean, min=0.0)
+        above = torch.clamp(dist.mean - model.action_center - model.action_half_range, min=0.0)
+        loss = loss + config.bound_coef * (below ** 2 + above ** 2).sum(-1).mean()
     with torch.no_grad():
         # k3 estimator of KL(old || new) (Schulman's blog, as CleanRL / SB3).
         approx_kl = ((ratio - 1.0) - log_ratio).mean()
