@@ -240,6 +240,94 @@ def test_recording_policy():
         RecordingConfig(camera_every_train=-1)
 
 
+def _held(topic, ns, receive_ns=0):
+    from curla_trainer.bag.recording import Received
+
+    return Received(topic, b'frame %d' % ns, receive_ns, ns)
+
+
+@pytest.mark.unit
+def test_frame_gate_decides_each_frame_by_the_status_of_its_stamp():
+    from curla_trainer.bag.recording import FrameGate
+
+    gate = FrameGate(RecordingConfig(camera_every_train=3, camera_every_eval=1))
+    kept = []
+    # training steps 0-4, the frame before its status (as the sim publishes them)
+    for step in range(5):
+        ns = 100 + step
+        assert gate.frame(_held(topics.IMAGE, ns)) == []        # held: no status yet
+        kept += gate.status(ns, evaluation=False, step=step)
+    assert [m.stamp_ns for m in kept] == [100, 103]             # steps 0 and 3
+    # evaluation steps 0-2, the status first this time: decided at once
+    for step in range(3):
+        ns = 200 + step
+        assert gate.status(ns, evaluation=True, step=step) == []
+        assert gate.frame(_held(topics.IMAGE, ns)) == [_held(topics.IMAGE, ns)]
+    # a training step 7 (not kept) and step 3 of another camera stream
+    assert gate.status(300, evaluation=False, step=7) == []
+    assert gate.frame(_held(topics.IMAGE, 300)) == []
+    assert gate.frame(_held(topics.CHASE_IMAGE, 301)) == []
+    assert gate.status(301, evaluation=False, step=3) == [_held(topics.CHASE_IMAGE, 301)]
+    # a frame whose status never comes is kept once a later status shows it cannot
+    assert gate.frame(_held(topics.IMAGE, 400)) == []
+    assert gate.status(401, evaluation=False, step=1) == [_held(topics.IMAGE, 400)]
+    assert gate.frame(_held(topics.IMAGE, 350)) == [_held(topics.IMAGE, 350)]  # too late
+    # ... and so is one still held when the bag closes
+    assert gate.frame(_held(topics.IMAGE, 500)) == []
+    assert gate.flush() == [_held(topics.IMAGE, 500)] and gate.flush() == []
+
+
+@pytest.mark.unit
+def test_frame_gate_holds_a_bounded_number_of_frames():
+    from curla_trainer.bag.recording import FrameGate
+
+    gate = FrameGate(RecordingConfig(camera_every_train=0))
+    out = [gate.frame(_held(topics.IMAGE, ns)) for ns in range(FrameGate.MAX_HELD + 2)]
+    assert sum(out, []) == [_held(topics.IMAGE, 0), _held(topics.IMAGE, 1)]  # oldest out
+
+
+def _status(ns, step, evaluation):
+    from curla_trainer.bag.synthetic import joint_state
+
+    values = {name: 0.0 for name in topics.STATUS_FIELDS}
+    values.update(step=step, eval=float(evaluation), episode=0)
+    return joint_state(ns, values)
+
+
+@pytest.mark.unit
+def test_recording_keeps_frames_by_episode_kind_in_receive_order(tmp_path):
+    from curla_trainer.bag.recording import Recording
+    from curla_trainer.bag.synthetic import TYPES, image, string
+
+    table = [(t, TYPES[t], [LATCHED if t == topics.EPISODE else QosSpec()])
+             for t in (topics.IMAGE, topics.STATUS, topics.EPISODE)]
+    recording = Recording(tmp_path / 'b', table,
+                          RecordingConfig(camera_every_train=2, camera_every_eval=1))
+    pixels = np.zeros((2, 3, 3), np.uint8)
+    wall = 1_700_000_000_000_000_000
+    episodes = [(False, 5), (True, 3), (False, 3)]   # (evaluation, steps)
+    ns = 1_000_000_000
+    for evaluation, steps in episodes:
+        for step in range(steps):
+            recording.record(topics.IMAGE, image(ns, pixels), wall + ns)
+            recording.record(topics.STATUS, _status(ns, step, evaluation), wall + ns + 1)
+            ns += 50_000_000
+        recording.record(topics.EPISODE, string('{"episode": 0}'), wall + ns)
+    recording.record(topics.IMAGE, image(ns, pixels), wall + ns)   # its status never came
+    recording.close()
+
+    got = list(BagReader(tmp_path / 'b').messages())
+    t = [1_000_000_000 + 50_000_000 * i for i in range(12)]
+    images = [m.publish_time_ns for m in got if m.topic == topics.IMAGE]
+    # training steps 0, 2, 4; every evaluation frame; training steps 0, 2; the last, kept
+    assert images == [t[0], t[2], t[4], t[5], t[6], t[7], t[8], t[10], t[11]]
+    assert recording.received == {topics.IMAGE: 12, topics.STATUS: 11, topics.EPISODE: 3}
+    # a held frame is written before its status, with its own receive time: file order
+    # stays receive order
+    assert [m.log_time_ns for m in got] == sorted(m.log_time_ns for m in got)
+    assert [m.publish_time_ns for m in got if m.topic == topics.EPISODE] == [t[4], t[7], t[10]]
+
+
 @pytest.mark.node
 def test_recorder_node_writes_received_bytes(tmp_path, ros):
     from rclpy.serialization import deserialize_message
