@@ -286,9 +286,10 @@ def _drive(args) -> int:
     gif = None if args.gif is None else Path(args.gif or run_dir / 'drive.gif')
     if gif and bag_dir is None:
         return _usage_error('drive', ConfigError('--gif needs the bag; drop --no-bag'))
-    trainer = launch.node_params(params, 'curla_trainer')
-    trainer.update(run_dir=str(run_dir), bag_dir=str(bag_dir) if bag_dir else '',
-                   camera_every_eval=1, record_chase=bool(gif))
+    launch.node_params(params, 'curla_trainer')['run_dir'] = str(run_dir)
+    launch.set_bag(params, bag_dir)
+    launch.node_params(params, launch.RECORDER[0]).update(camera_every_eval=1,
+                                                          record_chase=bool(gif))
     if gif:
         launch.node_params(params, 'curla_sim').update(publish_chase=True, chase_width=320,
                                                        chase_height=180)

@@ -1,9 +1,14 @@
-"""`curla train`: resolve one run's parameters and run the four nodes as processes.
+"""`curla train`: resolve one run's parameters and run the graph's nodes as processes.
 
 The one YAML (`curla_trainer/config/curla.yaml`, also read by ros_ws's launch file) gives
 every node's parameters; a preset and the command line override the trainer's; the
 resolved file is written to runs/NAME/params.yaml and every node starts with
 `--params-file` on it, so a run's parameters are on disk next to its results.
+
+The four lockstep nodes always run; a run with a bag also runs the recorder node, a
+process of its own. A recorder that dies does not stop the run: it is started again on
+its own (a new file of the same bag), at most `max_restarts` times, and after that the run
+goes on without recording; each is logged and listed in runs/NAME/restarts.json.
 """
 
 import contextlib
@@ -31,6 +36,14 @@ NODES = (
     ('curla_trainer', 'curla_trainer.ros.trainer_node'),
 )
 
+RECORDER = ('curla_recorder', 'curla_trainer.ros.recorder_node')
+"""The bag recorder's (node name, module): started first when the run has a bag."""
+
+RECORDING_PARAMS = ('camera_every_train', 'camera_every_eval', 'record_chase',
+                    'bag_continue')
+"""The recorder's parameters that presets and older params files set in the trainer's
+section (before the recorder was a node of its own); `resolve` moves them to it."""
+
 
 # Nodes that get a CPU of their own when there are enough, most critical first. Only one
 # node computes at a time in lockstep, but the others' message handling (status, reward,
@@ -54,6 +67,32 @@ def cpu_plan(names: Sequence[str], cpus: Sequence[int] | None = None) -> dict[st
     shared = set(cpus[:len(cpus) - len(dedicated)])
     plan.update({name: shared for name in names if name not in plan})
     return plan
+
+
+def graph_processes(params: dict) -> list[tuple[str, str]]:
+    """(node, module) of every process of a run: the recorder (with a bag), then NODES."""
+    recorder = params.get(RECORDER[0], {}).get('ros__parameters', {})
+    return ([RECORDER] if recorder.get('bag_dir') else []) + list(NODES)
+
+
+def set_bag(params: dict, bag_dir, continue_bag: bool = False) -> None:
+    """Record the run into `bag_dir` (None or '': no bag); `continue_bag`: add a file to it.
+
+    The recorder writes it; the trainer waits for the recorder when it is set.
+    """
+    bag = str(bag_dir) if bag_dir else ''
+    node_params(params, 'curla_trainer')['bag_dir'] = bag
+    node_params(params, RECORDER[0]).update(bag_dir=bag, bag_continue=bool(bag and continue_bag))
+
+
+def check_bag_free(params: dict) -> None:
+    """Refuse a new bag in a directory that holds something (the recorder would fail)."""
+    recorder = params.get(RECORDER[0], {}).get('ros__parameters', {})
+    bag = Path(recorder.get('bag_dir') or '')
+    if (recorder.get('bag_dir') and not recorder.get('bag_continue') and bag.is_dir()
+            and any(bag.iterdir())):
+        raise ConfigError(f'bag directory {bag} exists and is not empty; choose a new '
+                          'directory (--bags-dir) or another run name')
 
 
 def load_yaml(path: str | os.PathLike) -> dict:
@@ -80,6 +119,7 @@ def resolve(base: dict, preset: str | None, overrides: dict, run_dir: Path,
     """Base YAML + preset + command-line overrides + the run's paths, as a params file."""
     params = copy.deepcopy(base)
     trainer = node_params(params, 'curla_trainer')
+    recorder = node_params(params, RECORDER[0])
     if preset:
         presets = load_yaml(PRESETS)
         if preset not in presets:
@@ -89,8 +129,9 @@ def resolve(base: dict, preset: str | None, overrides: dict, run_dir: Path,
     if unknown:
         raise ConfigError(f'unknown trainer parameters {sorted(unknown)}')
     trainer.update({k: v for k, v in overrides.items() if v is not None})
-    trainer.update(run_dir=str(run_dir), bag_dir=str(bag_dir) if bag_dir else '',
-                   resume=bool(resume))
+    recorder.update({k: trainer.pop(k) for k in RECORDING_PARAMS if k in trainer})
+    trainer.update(run_dir=str(run_dir), resume=bool(resume))
+    set_bag(params, bag_dir)
     for name in ('laps', 'switch_fraction'):
         trainer[name] = float(trainer.get(name, TRAINER_PARAMS[name]))
     node_params(params, 'curla_sim')['track'] = trainer['track']
@@ -232,7 +273,8 @@ def restart_params(params: dict) -> dict:
     """The parameters that continue a run from its last checkpoint after a node died."""
     params = copy.deepcopy(params)
     trainer = node_params(params, 'curla_trainer')
-    trainer.update(resume=True, bag_continue=bool(trainer.get('bag_dir')))
+    trainer['resume'] = True
+    set_bag(params, trainer.get('bag_dir'), continue_bag=True)
     node_params(params, 'curla_agent')['load_on_start'] = True
     return params
 
@@ -254,26 +296,29 @@ def run_graph(params: dict, run_dir: Path, poll: float = 0.5, echo=progress_filt
     try:
         with stop_signals(), private_domain() as (domain, _):
             check_graph_free(domain)
+            check_bag_free(params)
+            recorder = RecorderRestarts(run_dir, restarts, max_restarts)
             while True:
-                died = _run_once(params, run_dir, domain, poll, echo, pin)
+                died = _run_once(params, run_dir, domain, poll, echo, pin, recorder)
                 if died is None:
                     return 0
                 if isinstance(died, int):
                     return died
                 restarts.append(died)
                 _write_restarts(run_dir, restarts)
+                graph_restarts = [r for r in restarts if r['node'] != RECORDER[0]]
                 checkpoint = (run_dir / 'trainer_state.json').exists()
                 lines = '\n  '.join(died['last_lines'])
                 print(f'curla train: node {died["node"]} exited ({died["code"]}); last lines '
                       f'of {died["log"]}:\n  {lines}', file=sys.stderr)
-                if len(restarts) > max_restarts or not checkpoint:
+                if len(graph_restarts) > max_restarts or not checkpoint:
                     why = ('no checkpoint to restart from yet' if not checkpoint
-                           else f'it died {len(restarts)} times (at most {max_restarts} '
-                                'restarts)')
+                           else f'it died {len(graph_restarts)} times (at most '
+                                f'{max_restarts} restarts)')
                     print(f'curla train: giving up: {why}', file=sys.stderr)
                     return 1
-                print(f'curla train: restart {len(restarts)} of at most {max_restarts}, from '
-                      'the last checkpoint', file=sys.stderr)
+                print(f'curla train: restart {len(graph_restarts)} of at most {max_restarts}, '
+                      'from the last checkpoint', file=sys.stderr)
                 params = restart_params(params)
     except KeyboardInterrupt:
         print('curla train: interrupted; the nodes are stopped', file=sys.stderr)
@@ -290,9 +335,38 @@ def _write_restarts(run_dir: Path, restarts: list[dict]) -> None:
     (run_dir / 'restarts.json').write_text(json.dumps(restarts, indent=2) + '\n')
 
 
+class RecorderRestarts:
+    """What to do when the recorder dies: start it again, at most `limit` times in a run."""
+
+    def __init__(self, run_dir: Path, restarts: list[dict], limit: int):
+        self.run_dir, self.restarts, self.limit = run_dir, restarts, limit
+        self.count = 0
+
+    def died(self, proc) -> bool:
+        """Log the death (stderr, restarts.json); True to start the recorder again."""
+        self.count += 1
+        again = self.count <= self.limit
+        lines = '\n  '.join(proc.last_lines())
+        action = (f'recorder restart {self.count} of at most {self.limit} (a new file of '
+                  'the same bag; what was published meanwhile is not in it)' if again else
+                  f'the recorder died {self.count} times: the run goes on WITHOUT recording '
+                  'its bag')
+        print(f'curla train: node {proc.name} exited ({proc.proc.returncode}); last lines '
+              f'of {proc.log_path}:\n  {lines}\ncurla train: {action}', file=sys.stderr)
+        self.restarts.append({'node': proc.name, 'code': proc.proc.returncode,
+                              'log': proc.log_path, 'time': time.time(),
+                              'last_lines': proc.last_lines(),
+                              'action': 'restarted' if again else 'recording stopped'})
+        _write_restarts(self.run_dir, self.restarts)
+        return again
+
+
 def _run_once(params: dict, run_dir: Path, domain: str, poll: float, echo,
-              pin: bool) -> int | dict | None:
-    """One start of the graph: None when the run finished, an exit code, or a dead node."""
+              pin: bool, recorder_restarts: RecorderRestarts) -> int | dict | None:
+    """One start of the graph: None when the run finished, an exit code, or a dead node.
+
+    A dead recorder is handled here (started again, or left out), not as a dead node.
+    """
     from curla_sim.ros.procs import NodeProcess, stop_all
 
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -302,16 +376,31 @@ def _run_once(params: dict, run_dir: Path, domain: str, poll: float, echo,
     env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': os.environ.get(
         'ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST'), 'PYTHONUNBUFFERED': '1',
         'ROS_DOMAIN_ID': domain}
-    plan = cpu_plan([node for node, _ in NODES]) if pin else {}
+    processes = graph_processes(params)
+    plan = cpu_plan([node for node, _ in processes]) if pin else {}
+
+    def start(node: str, module: str, **overrides) -> NodeProcess:
+        argv = node_argv(module, node, params_file) + [
+            arg for name, value in overrides.items() for arg in ('-p', f'{name}:={value}')]
+        return NodeProcess(node, argv, str(logs / f'{node}.log'), env,
+                           echo=echo if node == 'curla_trainer' else None, cpus=plan.get(node))
+
     procs = []
     try:
-        for node, module in NODES:
-            procs.append(NodeProcess(
-                node, node_argv(module, node, params_file), str(logs / f'{node}.log'), env,
-                echo=echo if node == 'curla_trainer' else None, cpus=plan.get(node)))
+        for node, module in processes:
+            procs.append(start(node, module))
         trainer = procs[-1]
         while True:
             dead = [p for p in procs if not p.alive()]
+            for proc in [p for p in dead if p.name == RECORDER[0]]:
+                procs.remove(proc)
+                proc.close()
+                dead.remove(proc)
+                if recorder_restarts.died(proc):
+                    # A bag it had begun goes on in a new file; else it starts the bag anew.
+                    begun = (Path(node_params(params, RECORDER[0])['bag_dir'])
+                             / 'metadata.yaml').exists()
+                    procs.insert(0, start(*RECORDER, bag_continue=str(begun).lower()))
             if dead:
                 break
             time.sleep(poll)

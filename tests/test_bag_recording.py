@@ -331,45 +331,49 @@ def test_recording_keeps_frames_by_episode_kind_in_receive_order(tmp_path):
 @pytest.mark.node
 def test_recorder_node_writes_received_bytes(tmp_path, ros):
     from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import Image
+    from sensor_msgs.msg import Image, JointState
     from std_msgs.msg import String
 
-    from curla_sim.ros.common import LATCHED_QOS, LOCKSTEP_QOS, stamp_from_ns
+    from curla_sim.ros.common import LATCHED_QOS, LOCKSTEP_QOS, named_values, stamp_from_ns
     from curla_trainer.ros.recorder import BagRecorder
 
     pub_node = ros.node('pub')
     rec_node = ros.node('rec')
     recorder = BagRecorder(
         rec_node, tmp_path / 'rec',
-        [(topics.IMAGE, Image, LOCKSTEP_QOS), (topics.EPISODE, String, LATCHED_QOS)],
+        [(topics.IMAGE, Image, LOCKSTEP_QOS), (topics.STATUS, JointState, LOCKSTEP_QOS),
+         (topics.EPISODE, String, LATCHED_QOS)],
         RecordingConfig(camera_every_train=2, camera_every_eval=1),
     )
     img_pub = pub_node.create_publisher(Image, topics.IMAGE, LOCKSTEP_QOS)
+    status_pub = pub_node.create_publisher(JointState, topics.STATUS, LOCKSTEP_QOS)
     ep_pub = pub_node.create_publisher(String, topics.EPISODE, LATCHED_QOS)
-    ros.spin_until(lambda: img_pub.get_subscription_count() >= 1)
+    ros.spin_until(lambda: img_pub.get_subscription_count() >= 1
+                   and status_pub.get_subscription_count() >= 1)
     sent = []
 
-    def publish(k, evaluation):
+    def publish(k, step, evaluation):
+        stamp = stamp_from_ns(1_000_000 * (k + 1))
         img = Image(height=1, width=2, encoding='mono8', step=2, data=bytes([k, k + 1]))
-        img.header.stamp = stamp_from_ns(1_000_000 * (k + 1))
+        img.header.stamp = stamp
         img_pub.publish(img)
+        status_pub.publish(named_values(stamp, {'step': step, 'eval': float(evaluation)}))
         sent.append((evaluation, img, 1_000_000 * (k + 1)))
-        count = recorder._frames.get(topics.IMAGE, 0)
-        ros.spin_until(lambda: recorder._frames.get(topics.IMAGE, 0) != count, timeout=2)
+        count = recorder.received.get(topics.STATUS, 0)
+        ros.spin_until(lambda: recorder.received.get(topics.STATUS, 0) != count
+                       and recorder.received.get(topics.IMAGE, 0) == k + 1, timeout=2)
 
-    recorder.start_episode(evaluation=False)
     for k in range(5):
-        publish(k, False)
-    recorder.start_episode(evaluation=True)
+        publish(k, k, False)
     for k in range(5, 8):
-        publish(k, True)
+        publish(k, k - 5, True)
     ep_pub.publish(String(data='{"episode": 0}'))
     ros.spin_until(lambda: recorder.writer._topics[topics.EPISODE].count > 0, timeout=2)
     recorder.close()
 
     got = list(BagReader(tmp_path / 'rec').messages())
     images = [m for m in got if m.topic == topics.IMAGE]
-    # training frames 0, 2, 4 of the first episode, then every eval frame
+    # training steps 0, 2, 4 of the first episode, then every eval frame
     want = [sent[i] for i in (0, 2, 4, 5, 6, 7)]
     # Compare decoded messages: CDR padding bytes are not initialised, so raw bytes of the
     # same message can differ between serialize_message and what the middleware sent.

@@ -38,6 +38,28 @@ def _curla(*args, cwd):
                           capture_output=True, text=True, timeout=600)
 
 
+def _frames_by_episode(bag):
+    """(sim episode, evaluation) -> (the steps recorded, the steps whose frame is in the bag)."""
+    from curla_sim.ros import topics
+    from curla_trainer.bag.cdr import joint_state_values, leading_stamp_ns
+    from curla_trainer.bag.reader import BagReader
+
+    steps, frames = {}, []
+    for msg in BagReader(bag).messages([topics.STATUS, topics.IMAGE]):
+        if msg.topic == topics.STATUS:
+            stamp, v = joint_state_values(msg.data)
+            steps[stamp] = (int(v['episode']), v['eval'] >= 0.5, int(v['step']))
+        else:
+            frames.append(leading_stamp_ns(msg.data))
+    out = {}
+    for episode, evaluation, step in steps.values():
+        out.setdefault((episode, evaluation), (set(), set()))[0].add(step)
+    for stamp in frames:
+        episode, evaluation, step = steps[stamp]
+        out[(episode, evaluation)][1].add(step)
+    return out
+
+
 def test_train_runs_the_curriculum_over_the_graph_and_its_bag_matches(params_file, tmp_path):
     common = ['--params', str(params_file), '--runs-dir', 'runs', '--bags-dir', 'bags',
               '--max-episode-steps', '60', '--switch-episode', '2', '--eval-every', '2']
@@ -76,7 +98,16 @@ def test_train_runs_the_curriculum_over_the_graph_and_its_bag_matches(params_fil
     assert counts['/trainer/reward'] == states + restarts
     # no control on a done state (nor, perhaps, on a restarted step 0)
     assert states - len(records) <= counts['/vehicle/control'] <= states - len(records) + restarts
-    assert counts['/camera/image_raw'] < states  # training frames are thinned
+    # The recorder (a process of its own) kept every frame of the evaluation episode and
+    # every 10th of the training ones, knowing each episode's kind from the statuses alone.
+    frames = _frames_by_episode(bag)
+    by_kind = {}
+    for (_, evaluation), (steps, kept) in frames.items():
+        every = 1 if evaluation else 10
+        assert kept == {k for k in steps if k % every == 0}, (evaluation, sorted(kept))
+        by_kind[evaluation] = by_kind.get(evaluation, 0) + 1
+    assert by_kind[True] >= 1 and by_kind[False] >= 3
+    assert counts['/camera/image_raw'] == sum(len(kept) for _, kept in frames.values())
 
     # Resume: the same run continues with the same counters for one more episode.
     state = json.loads((run / 'trainer_state.json').read_text())

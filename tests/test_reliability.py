@@ -38,12 +38,49 @@ def test_a_domain_with_curla_nodes_is_refused(monkeypatch):
 @pytest.mark.unit
 def test_restart_params_resume_and_continue_the_bag():
     params = {'curla_trainer': {'ros__parameters': {'bag_dir': 'bags/x', 'resume': False}},
+              'curla_recorder': {'ros__parameters': {'bag_dir': 'bags/x'}},
               'curla_agent': {'ros__parameters': {'load_on_start': False}}}
     again = launch.restart_params(params)
-    assert again['curla_trainer']['ros__parameters'] == {
-        'bag_dir': 'bags/x', 'resume': True, 'bag_continue': True}
+    assert again['curla_trainer']['ros__parameters'] == {'bag_dir': 'bags/x', 'resume': True}
+    assert again['curla_recorder']['ros__parameters'] == {'bag_dir': 'bags/x',
+                                                          'bag_continue': True}
     assert again['curla_agent']['ros__parameters']['load_on_start'] is True
     assert params['curla_trainer']['ros__parameters']['resume'] is False  # a copy
+    assert 'bag_continue' not in params['curla_recorder']['ros__parameters']
+
+
+@pytest.mark.unit
+def test_the_recorder_runs_only_with_a_bag_and_takes_the_trainers_recording_keys(tmp_path):
+    # A params file from before the recorder was a node of its own (or a preset) sets the
+    # recording keys in the trainer's section: they move to the recorder's.
+    base = launch.load_yaml(launch.DEFAULT_PARAMS)
+    del base['curla_recorder']
+    base['curla_trainer']['ros__parameters']['camera_every_train'] = 4
+    with_bag = launch.resolve(base, None, {}, tmp_path / 'run', tmp_path / 'bag', False)
+    trainer = with_bag['curla_trainer']['ros__parameters']
+    recorder = with_bag['curla_recorder']['ros__parameters']
+    assert 'camera_every_train' not in trainer and trainer['bag_dir'] == str(tmp_path / 'bag')
+    assert recorder == {'camera_every_train': 4, 'bag_dir': str(tmp_path / 'bag'),
+                        'bag_continue': False}
+    assert launch.graph_processes(with_bag) == [launch.RECORDER, *launch.NODES]
+    quick = launch.resolve(base, 'quick', {}, tmp_path / 'run', tmp_path / 'bag', False)
+    assert quick['curla_recorder']['ros__parameters']['camera_every_train'] == 5
+    no_bag = launch.resolve(base, None, {}, tmp_path / 'run', None, False)
+    assert no_bag['curla_recorder']['ros__parameters']['bag_dir'] == ''
+    assert launch.graph_processes(no_bag) == list(launch.NODES)
+
+
+@pytest.mark.unit
+def test_a_new_bag_in_a_used_directory_is_refused_before_anything_starts(tmp_path):
+    params = launch.resolve(launch.load_yaml(launch.DEFAULT_PARAMS), None, {},
+                            tmp_path / 'run', tmp_path / 'bag', False)
+    launch.check_bag_free(params)                      # missing: fine
+    (tmp_path / 'bag').mkdir()
+    launch.check_bag_free(params)                      # empty: fine
+    (tmp_path / 'bag' / 'metadata.yaml').write_text('x')
+    with pytest.raises(ConfigError, match='bag directory .* exists and is not empty'):
+        launch.check_bag_free(params)
+    launch.check_bag_free(launch.restart_params(params))   # a restart adds a file: fine
 
 
 STUBBORN = textwrap.dedent("""
@@ -140,7 +177,7 @@ def test_sigterm_stops_the_graph_and_leaves_a_readable_bag(tmp_path):
     run_dir = tmp_path / 'runs' / 'term'
     try:
         _wait_for_episodes(run_dir, 2, timeout=120)
-        assert len(_node_pids(run_dir)) == 4
+        assert len(_node_pids(run_dir)) == 5   # the four nodes and the recorder
         t0 = time.monotonic()
         proc.send_signal(signal.SIGTERM)
         code = proc.wait(timeout=30)
@@ -151,8 +188,66 @@ def test_sigterm_stops_the_graph_and_leaves_a_readable_bag(tmp_path):
     assert code == 128 + signal.SIGTERM
     assert elapsed < 15
     assert _node_pids(run_dir) == []
-    analyses, _ = analyze_bag(tmp_path / 'bags' / 'term')
+    # The recorder took what was queued and finalized the bag: a summary, no truncation.
+    analyses, warnings = analyze_bag(tmp_path / 'bags' / 'term')
+    assert warnings == []
     assert len([a for a in analyses if a.complete]) >= 2
+    assert 'bag closed' in (run_dir / 'logs' / 'curla_recorder.log').read_text()
+
+
+@pytest.mark.graph
+def test_a_killed_recorder_is_restarted_and_the_run_goes_on(tmp_path):
+    from curla_trainer.bag.analyze import analyze_bag, compare_records
+    from curla_trainer.metrics import read_records
+
+    proc = _train(tmp_path, 'rec', '--total-steps', '400', '--max-episode-steps', '40')
+    run_dir = tmp_path / 'runs' / 'rec'
+    try:
+        _wait_for_episodes(run_dir, 2, timeout=120)
+        recorder = subprocess.run(
+            ['pgrep', '-f', f'recorder_node --ros-args --params-file {run_dir}'],
+            capture_output=True, text=True).stdout.split()
+        assert len(recorder) == 1
+        os.kill(int(recorder[0]), signal.SIGKILL)
+        out, _ = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, out
+    assert 'recorder restart 1 of at most 3' in out
+    restarts = json.loads((run_dir / 'restarts.json').read_text())
+    assert [(r['node'], r['action']) for r in restarts] == [('curla_recorder', 'restarted')]
+    records = read_records(run_dir / 'metrics.csv')
+    assert [r.episode for r in records] == list(range(len(records)))
+    assert records[-1].total_steps == 400            # the lockstep nodes never stopped
+    bag = tmp_path / 'bags' / 'rec'
+    assert sorted(p.name for p in bag.glob('*.mcap')) == ['rec_0.mcap', 'rec_1.mcap']
+    analyses, warnings = analyze_bag(bag)
+    assert len(warnings) == 1 and 'rec_0.mcap' in warnings[0]   # killed: read to its chunk
+    # The episodes after the restart are whole in the new file.
+    last = {a.record.episode: a for a in analyses if a.complete}
+    assert records[-1].episode in last
+    assert compare_records(last[records[-1].episode].record, records[-1]) == {}
+
+
+@pytest.mark.unit
+def test_recorder_restarts_are_bounded_then_the_run_goes_on_without_a_bag(tmp_path, capsys):
+    class Dead:
+        name, log_path = 'curla_recorder', str(tmp_path / 'curla_recorder.log')
+        proc = type('P', (), {'returncode': -9})()
+
+        def last_lines(self):
+            return ['Killed']
+
+    restarts = [{'node': 'curla_agent'}]
+    policy = launch.RecorderRestarts(tmp_path, restarts, limit=2)
+    assert [policy.died(Dead()) for _ in range(3)] == [True, True, False]
+    err = capsys.readouterr().err
+    assert 'recorder restart 2 of at most 2' in err
+    assert 'the run goes on WITHOUT recording its bag' in err
+    written = json.loads((tmp_path / 'restarts.json').read_text())
+    assert [r.get('action') for r in written] == [None, 'restarted', 'restarted',
+                                                   'recording stopped']
 
 
 @pytest.mark.graph

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from curla_trainer.launch import DEFAULT_PARAMS, NODES
+from curla_trainer.launch import DEFAULT_PARAMS, NODES, RECORDER
 
 pytestmark = pytest.mark.unit
 
@@ -28,13 +28,17 @@ def test_launch_nodes_match_the_cli_launcher():
     assert [name for name, _ in launch_nodes] == [name for name, _ in NODES]
     for (name, executable), (_, module) in zip(launch_nodes, NODES, strict=True):
         assert scripts[executable] == module, name
+    recorder = next(n for n in tree.body if isinstance(n, ast.Assign)
+                    and n.targets[0].id == 'RECORDER')
+    name, executable = ast.literal_eval(recorder.value)
+    assert (name, scripts[executable]) == RECORDER
 
 
 def test_yaml_has_a_section_per_node_and_nothing_else():
     import yaml
 
     params = yaml.safe_load(DEFAULT_PARAMS.read_text())
-    assert set(params) == {name for name, _ in NODES}
+    assert set(params) == {name for name, _ in (RECORDER, *NODES)}
     assert all(set(section) == {'ros__parameters'} for section in params.values())
 
 
@@ -101,8 +105,8 @@ def test_launch_file_pins_like_the_cli(monkeypatch):
                                                   'curla.launch.py')
     launch_file = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(launch_file)
-    plan = cpu_plan([name for name, _ in NODES])
-    for name, _ in NODES:
+    plan = cpu_plan([name for name, _ in (RECORDER, *NODES)])
+    for name, _ in (RECORDER, *NODES):
         want = f'taskset -c {",".join(str(c) for c in sorted(plan[name]))}' if plan else None
         assert launch_file._prefix(name) == want, name
     monkeypatch.setenv('CURLA_PIN', '0')

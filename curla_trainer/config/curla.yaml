@@ -48,9 +48,13 @@ curla_trainer:
     max_episode_steps: 0    # 0 = no step cap (3 laps end an episode)
     end_on_collision: false # true: a collision ends a training episode (not in the paper)
     checkpoint_every: 10
-    camera_every_train: 10  # bag keeps every Nth camera frame in training (0 = none)
-    camera_every_eval: 1
     stall_timeout_s: 10.0
     run_dir: ''             # filled in by `curla train`
-    bag_dir: ''
+    bag_dir: ''             # filled in by `curla train` (the recorder's too): bags/NAME
     resume: false
+curla_recorder:
+  ros__parameters:
+    # The bag recorder, a process of its own: `curla train` starts it when the run has a bag.
+    camera_every_train: 10  # bag keeps every Nth camera frame in training (0 = none)
+    camera_every_eval: 1
+    bag_dir: ''             # filled in by `curla train`: bags/NAME ('' = no recorder)

@@ -88,7 +88,8 @@ def bench_graph(steps: int, track: str = DEFAULT_TRACK, traffic: int = 0, warmup
         trainer.update(train_episodes=10**6, eval_every=0, traffic=traffic, switch_episode=0,
                        track=track, checkpoint_every=10**6)
         launch.node_params(params, 'curla_sim')['track'] = track
-        plan = launch.cpu_plan([node for node, _ in launch.NODES]) if pin else {}
+        names = [node for node, _ in (launch.RECORDER, *launch.NODES)]
+        plan = launch.cpu_plan(names) if pin else {}
         if train:
             return _bench_train(params, tmp, steps, warmup, plan, track, traffic)
         inproc_a = _inprocess(steps // 2, weights, track, traffic)
@@ -111,8 +112,9 @@ def _bench_train(params: dict, tmp: Path, steps: int, warmup: int, plan: dict, t
     launch.node_params(bare, 'curla_trainer')['evaluate_episodes'] = 10**6
     train = copy.deepcopy(params)
     run_dir = tmp / 'run'
-    launch.node_params(train, 'curla_trainer').update(
-        run_dir=str(run_dir), bag_dir=str(tmp / 'bag'), checkpoint_every=10)
+    launch.node_params(train, 'curla_trainer').update(run_dir=str(run_dir),
+                                                      checkpoint_every=10)
+    launch.set_bag(train, tmp / 'bag')
     launch.node_params(train, 'curla_agent').update(
         checkpoint_dir=str(run_dir / 'checkpoints'), tensorboard_dir=str(run_dir / 'tb'))
     bare_a = _time_graph(bare, tmp / 'bare_a', steps // 2, warmup, plan)
@@ -135,7 +137,7 @@ def _time_graph(params: dict, tmp: Path, steps: int, warmup: int, plan: dict) ->
     params_file.write_text(yaml.safe_dump(params))
     procs = [NodeProcess(node, launch.node_argv(module, node, params_file),
                          str(tmp / f'{node}.log'), cpus=plan.get(node))
-             for node, module in launch.NODES]
+             for node, module in launch.graph_processes(params)]
     # The probe counting steps is a fifth process: it shares the CPUs of the nodes
     # without their own, so that it never preempts the encoder either.
     own_cpus = os.sched_getaffinity(0)

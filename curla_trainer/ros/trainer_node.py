@@ -1,4 +1,4 @@
-"""The trainer node: runs the curriculum over the graph and records the run's bag.
+"""The trainer node: runs the curriculum over the graph.
 
 Per episode: set the sim's episode parameters (seed, traffic, start point, evaluation) and the
 agent's mode, ask the sim to reset, then answer every status with that state's reward
@@ -13,6 +13,14 @@ episode id and step 0's stamp come with the reset reply (a service answer), step
 be stamped t0 + k * period. Everything else is dropped, counted per reason and logged at
 exit. The run's parameters are fixed once it has started (set-parameter requests are
 refused with the reason), except `stall_timeout_s`.
+
+The run's bag is written by the recorder node, a process of its own (rosbag2's design), so
+this node's executor serves only its own few messages a step; it is on the lockstep path
+(the agent waits for its reward). With a bag, the first episode waits for the recorder's
+subscriptions too (at most `recorder_wait_s`), and at the end the node exits only once
+every reliable reader of its reward and summary topics (the recorder among them) has
+acknowledged the last reward and summary, at most DRAIN_S later; the launcher then stops
+the recorder, which takes what is still queued and finalizes the bag.
 """
 
 import json
@@ -22,10 +30,10 @@ from enum import Enum
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -33,7 +41,6 @@ from std_srvs.srv import Trigger
 from curla_sim.ros import topics
 from curla_sim.ros.common import (
     LATCHED_QOS,
-    LOCKSTEP_QOS,
     exit_logger,
     lean_publisher,
     lean_subscription,
@@ -45,7 +52,6 @@ from curla_sim.ros.convert import reward_msg
 from curla_sim.ros.drops import DropCounter, Rejected, StatusSequence, status_values, warn_drop
 from curla_sim.ros.params import declare_config
 from curla_sim.track import get_track
-from curla_trainer.bag.policy import RecordingConfig
 from curla_trainer.episode import Termination
 from curla_trainer.errors import ConfigError
 from curla_trainer.trainer import (
@@ -65,13 +71,9 @@ class TrainerNodeParams:
     run_dir: str = ''
     """The run's directory (metrics, checkpoints, state); filled in by `curla train`."""
     bag_dir: str = ''
-    """Where the run's bag is recorded; '' = no bag."""
+    """The run's bag, which the recorder node writes ('' = none): the trainer waits for it."""
     resume: bool = False
     """Continue the run in run_dir with its counters and stage."""
-    camera_every_train: int = RecordingConfig.camera_every_train
-    """The bag keeps every Nth camera frame in training (0 = none)."""
-    camera_every_eval: int = RecordingConfig.camera_every_eval
-    """The bag keeps every Nth camera frame in evaluation (0 = none)."""
     stall_timeout_s: float = 10.0
     """A running episode whose lockstep loop is silent this long is aborted."""
     sim_node: str = 'curla_sim'
@@ -80,10 +82,8 @@ class TrainerNodeParams:
     """Name of the agent node (its mode is set before each episode)."""
     settle_s: float = 1.0
     """Wait this long for the graph to settle before the first episode."""
-    record_chase: bool = False
-    """Also record the sim's chase-camera view."""
-    bag_continue: bool = False
-    """Append to the bag in bag_dir instead of starting a new one."""
+    recorder_wait_s: float = 30.0
+    """With a bag: wait at most this long for the recorder before the first episode."""
 
 
 RUNTIME_PARAMS = ('stall_timeout_s',)
@@ -108,9 +108,10 @@ class TrainerNode(Node):
         super().__init__('curla_trainer', **kwargs)
         p = {**declare_config(self, TrainerParams), **declare_config(self, TrainerNodeParams)}
         self.p = p
-        problem = seconds_problem('stall_timeout_s', p['stall_timeout_s'])
-        if problem:
-            raise ConfigError(problem)
+        for name in ('stall_timeout_s', 'recorder_wait_s'):
+            problem = seconds_problem(name, p[name])
+            if problem:
+                raise ConfigError(problem)
         config = trainer_config(p, switches_eval_action=True)  # sets the agent's eval_action
         if config.workers != 1:
             raise ConfigError(f'workers {config.workers}: the trainer node runs one worker '
@@ -130,7 +131,6 @@ class TrainerNode(Node):
         self._save = self.create_client(Trigger, topics.AGENT_SAVE)
         self._sim_params = AsyncParameterClient(self, p['sim_node'])
         self._agent_params = AsyncParameterClient(self, p['agent_node'])
-        self.recorder = self._make_recorder(p)
 
         self.phase = Phase.CONFIGURING
         self._phase_since = time.monotonic()
@@ -142,6 +142,8 @@ class TrainerNode(Node):
         self._steps = 0
         self._ep_wall = time.monotonic()
         self._start_gate = SettleGate(self.p['settle_s'])
+        self._lockstep_since: float | None = None
+        self._recorder_waived = False
         self._rewards_sent = self._summaries_sent = 0
         self._plan = None
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -162,31 +164,6 @@ class TrainerNode(Node):
             if param.name in RUNTIME_PARAMS:
                 self.p[param.name] = float(param.value)
         return SetParametersResult(successful=True)
-
-    def _make_recorder(self, p):
-        if not p['bag_dir']:
-            return None
-        from nav_msgs.msg import Odometry
-        from rosgraph_msgs.msg import Clock as ClockMsg
-        from sensor_msgs.msg import CameraInfo, Image
-
-        from curla_trainer.bag.policy import RecordingConfig
-        from curla_trainer.ros.recorder import BagRecorder
-
-        q = LOCKSTEP_QOS
-        graph = [
-            (topics.CLOCK, ClockMsg, q), (topics.IMAGE, Image, q),
-            (topics.CAMERA_INFO, CameraInfo, q), (topics.ODOM, Odometry, q),
-            (topics.STATUS, JointState, q), (topics.COLLISION, JointState, q),
-            (topics.LATENT, Image, q), (topics.CONTROL, JointState, q),
-            (topics.REWARD, JointState, q), (topics.EPISODE, String, LATCHED_QOS),
-            (topics.AGENT_METRICS, JointState, QoSProfile(depth=10)),
-        ]
-        if p['record_chase']:
-            graph.append((topics.CHASE_IMAGE, Image, q))
-        config = RecordingConfig(camera_every_train=p['camera_every_train'],
-                                 camera_every_eval=p['camera_every_eval'])
-        return BagRecorder(self, p['bag_dir'], graph, config, continue_bag=p['bag_continue'])
 
     # --- episode loop ----------------------------------------------------------------
     def _set_phase(self, phase: Phase) -> None:
@@ -220,9 +197,9 @@ class TrainerNode(Node):
             self._begin_episode()
 
     def _begin_episode(self) -> None:
+        # No word to the recorder: it keeps a frame by the sim's status of the same stamp,
+        # which carries the `evaluation` parameter set above (curla_trainer.bag.recording).
         self.core.begin(self._plan)
-        if self.recorder is not None:
-            self.recorder.start_episode(self._plan.evaluation)
         self._request_reset()
 
     def _request_reset(self) -> None:
@@ -308,25 +285,45 @@ class TrainerNode(Node):
         self._start_next()
 
     def _finish(self) -> None:
-        # The last reward and summary are still on their way to this node's own recorder:
-        # close the bag once it has them (at most DRAIN_S later), then end.
+        # The last reward and summary are still on their way to the recorder (another
+        # process): end once every reliable reader has acknowledged them (_drain).
         self._set_phase(Phase.FINISHING)
 
     DRAIN_S = 2.0
+    """At the end, wait at most this long for the readers to acknowledge the last messages."""
 
     def _drain(self) -> None:
-        recorder = self.recorder
-        if recorder is not None and time.monotonic() - self._phase_since < self.DRAIN_S:
-            got = recorder.received
-            if (got.get(topics.REWARD, 0) < self._rewards_sent
-                    or got.get(topics.EPISODE, 0) < self._summaries_sent):
+        if time.monotonic() - self._phase_since < self.DRAIN_S:
+            now = Duration(seconds=0)
+            if not (self._pub_reward.wait_for_all_acked(now)
+                    and self._pub_episode.wait_for_all_acked(now)):
                 return
-        if self.recorder is not None:
-            self.recorder.close()
-            self.recorder = None
         self.core.close()
         self._set_phase(Phase.FINISHED)
         self.get_logger().info('run finished')
+
+    def _recorder_ready(self) -> bool:
+        """The recorder's subscriptions are in the graph (it is the only reader of /odom)."""
+        return (self._pub_episode.get_subscription_count() >= 1
+                and self._pub_reward.get_subscription_count() >= 2
+                and self.count_subscribers(topics.ODOM) >= 1
+                and self.count_subscribers(topics.IMAGE) >= 2)
+
+    def _recording_ready(self, lockstep: bool, now: float) -> bool:
+        """No bag, the recorder is there, or it was waited for `recorder_wait_s` in vain."""
+        if not self.p['bag_dir'] or self._recorder_waived:
+            return True
+        if self._recorder_ready():
+            return True
+        self._lockstep_since = (self._lockstep_since or now) if lockstep else None
+        if self._lockstep_since is not None and (
+                now - self._lockstep_since > self.p['recorder_wait_s']):
+            self._recorder_waived = True
+            self.get_logger().warning(
+                f'no recorder for {self.p["bag_dir"]} after {self.p["recorder_wait_s"]} s; '
+                'starting without it (the bag misses what is published before it joins)')
+            return True
+        return False
 
     # --- watchdog --------------------------------------------------------------------
     def _watchdog(self) -> None:
@@ -346,6 +343,7 @@ class TrainerNode(Node):
                      and self.count_subscribers(topics.STATUS) >= 2
                      and self.count_subscribers(topics.CONTROL) >= 1
                      and self.count_publishers(topics.CONTROL) >= 1)
+            ready = self._recording_ready(ready, now) and ready
             if self._start_gate.update(ready, now):
                 self._start_next()
             return
@@ -371,11 +369,8 @@ class TrainerNode(Node):
             self._start_next()
 
     def destroy_node(self):
-        """Log what was dropped; close the bag and the metrics files with the node."""
+        """Log what was dropped; close the metrics files with the node."""
         exit_logger(self).info(self.drops.summary())
-        if self.recorder is not None:
-            self.recorder.close()
-            self.recorder = None
         self.core.close()
         return super().destroy_node()
 

@@ -26,6 +26,7 @@ setup(
             'encoder_node = curla_agent.ros.encoder_node:main',
             'agent_node = curla_agent.ros.agent_node:main',
             'trainer_node = curla_trainer.ros.trainer_node:main',
+            'recorder_node = curla_trainer.ros.recorder_node:main',
         ],
     },
 )

@@ -4,8 +4,9 @@
 
 
 Reads the same parameters file as `curla train` (config/curla.yaml is that file). The
-node names and executables match `curla_trainer.launch.NODES`, and the nodes get the same
-CPU affinities as under `curla train` (through `taskset`; CURLA_PIN=0 turns it off).
+node names and executables match `curla_trainer.launch.NODES` and `RECORDER`, and the nodes
+get the same CPU affinities as under `curla train` (through `taskset`; CURLA_PIN=0 turns it
+off). The recorder records the bag in its `bag_dir` parameter; with none it exits at once.
 """
 
 import os
@@ -23,6 +24,7 @@ NODES = (
     ('curla_agent', 'agent_node'),
     ('curla_trainer', 'trainer_node'),
 )
+RECORDER = ('curla_recorder', 'recorder_node')
 
 
 def _prefix(name: str) -> str | None:
@@ -33,19 +35,19 @@ def _prefix(name: str) -> str | None:
         from curla_trainer.launch import cpu_plan
     except ImportError:
         return None
-    cpus = cpu_plan([node for node, _ in NODES]).get(name)
+    cpus = cpu_plan([node for node, _ in (RECORDER, *NODES)]).get(name)
     return f'taskset -c {",".join(str(c) for c in sorted(cpus))}' if cpus else None
 
 
 def generate_launch_description():
-    """The four nodes, each with the one parameters file."""
+    """The recorder and the four nodes, each with the one parameters file."""
     default_params = os.path.join(
         get_package_share_directory('curla_bringup'), 'config', 'curla.yaml')
     params = LaunchConfiguration('params_file')
     nodes = [
         Node(package='curla_bringup', executable=executable, name=name, output='screen',
              parameters=[params], prefix=_prefix(name))
-        for name, executable in NODES
+        for name, executable in (RECORDER, *NODES)
     ]
     return LaunchDescription([
         DeclareLaunchArgument('params_file', default_value=default_params,
