@@ -2,9 +2,9 @@
 
     python bench/soak.py [--minutes 30] [--warmup-min 3] [--every-s 5] [--json]
 
-Runs `curla train` (four processes, learning, bag, TensorBoard) on its own ROS domain for
-`--minutes`, sampling every `--every-s` seconds the resident memory (VmRSS) of each node
-process and the lockstep step rate (a probe counting /vehicle/status). After the warm-up it
+Runs `curla train` (four nodes and the recorder: learning, bag, TensorBoard) on its own ROS
+domain for `--minutes`, sampling every `--every-s` seconds the resident memory (VmRSS) of each
+node process and the lockstep step rate (a probe counting /vehicle/status). After the warm-up it
 reports `rss_growth_pct` (total RSS at the end against just after the warm-up) and
 `rate_change_pct` (the step rate of the last tenth against the first tenth). Targets: RSS
 growth under 5 %, the rate not falling by more than 10 %.
@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-NODES = ('sim_node', 'encoder_node', 'agent_node', 'trainer_node')
+NODES = ('sim_node', 'encoder_node', 'agent_node', 'trainer_node', 'recorder_node')
 
 
 def rss_kb(pid: int) -> int:

@@ -92,8 +92,9 @@ class NodeProcess:
 def stop_all(procs: Sequence[NodeProcess], timeout: float = 4.0) -> dict[str, int]:
     """Stop every process at once: SIGINT, then SIGTERM, then SIGKILL, `timeout` s apart.
 
-    All nodes get each signal together (the trainer first: it closes the bag), so the whole
-    graph is down within about 2 * timeout s, however many nodes there are.
+    All nodes get each signal together (in reverse start order), so the whole graph is down
+    within about 2 * timeout s, however many nodes there are; the recorder, started first,
+    drains its queue and finalizes the bag on the first one.
     """
     procs = list(reversed(list(procs)))
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):

@@ -1,8 +1,9 @@
 """Run recording and analysis: a rosbag2 MCAP writer, a tolerant reader, the `curla bag` tools.
 
-Pure cores (no rclpy): `writer.BagWriter`, `reader.BagReader`, `policy.RecordingConfig`.
-The rclpy sides are `curla_trainer.ros.recorder` (trainer node) and
-`curla_trainer.ros.bag_player` (`curla bag play`).
+Pure cores (no rclpy): `writer.BagWriter`, `reader.BagReader`, `policy.RecordingConfig`,
+`recording.Recording` (what the recorder does with each received message). The rclpy sides
+are `curla_trainer.ros.recorder_node` (the recorder node, over `curla_trainer.ros.recorder`)
+and `curla_trainer.ros.bag_player` (`curla bag play`).
 """
 
 from curla_trainer.bag.policy import RecordingConfig, keep_message

@@ -16,7 +16,7 @@ CAMERA_TOPICS = (topics.IMAGE, topics.CHASE_IMAGE, topics.SEGMENTATION)
 
 @dataclass(frozen=True)
 class RecordingConfig:
-    """Recording policy of the trainer's bag (issue 5 'Recording'; not in the paper)."""
+    """Recording policy of the run's bag (issue 5 'Recording'; not in the paper)."""
 
     enabled: bool = True
     """Write a bag per run at all (bags/NAME/)."""
@@ -47,8 +47,9 @@ def keep_message(config: RecordingConfig, topic: str, evaluation: bool,
                  frame_index: int) -> bool:
     """Whether to record a message.
 
-    `frame_index` counts this camera topic's frames from 0 at the start of the episode, so
-    with N = 10 the frames of steps 0, 10, 20, ... are kept.
+    `frame_index` is the frame's step within its episode (0 first; the recorder takes it
+    from the status of the frame's stamp), so with N = 10 the frames of steps 0, 10, 20, ...
+    are kept.
     """
     if not config.enabled:
         return False
