@@ -14,7 +14,7 @@ from curla_sim.ros.convert import control_msg
 pytestmark = pytest.mark.node
 
 
-def _run(ros, tmp_path, drop_first=False):
+def _run(ros, tmp_path, drop_first=False, extra=(), before_trainer=lambda: None):
     from curla_sim.ros.sim_node import SimNode
     from curla_trainer.metrics import read_records
     from curla_trainer.ros.trainer_node import Phase, TrainerNode
@@ -50,7 +50,8 @@ def _run(ros, tmp_path, drop_first=False):
     agent.create_service(Trigger, topics.AGENT_SAVE, on_save)
     statuses = []
     agent.create_subscription(JointState, topics.STATUS, statuses.append, LOCKSTEP_QOS)
-    trainer = ros.add(TrainerNode(context=ros.context, parameter_overrides=[
+    before_trainer()
+    trainer = ros.add(TrainerNode(context=ros.context, parameter_overrides=[*extra,
         Parameter('run_dir', value=str(tmp_path / 'run')),
         Parameter('train_episodes', value=2), Parameter('switch_episode', value=1),
         Parameter('eval_every', value=2), Parameter('max_episode_steps', value=15),
@@ -93,6 +94,53 @@ def test_a_lost_step_0_restarts_the_episode_instead_of_aborting_it(ros, tmp_path
     assert [r.termination.value for r in records] == ['step_cap'] * 3
     # The lost step 0 was answered by a fresh reset: one status more than rewards seen.
     assert len(statuses) == len(rewards) + 1 == 3 * 16 + 1
+
+
+def test_the_recorder_node_keeps_frames_by_episode_kind_and_gets_the_last_summary(ros,
+                                                                                  tmp_path):
+    from curla_trainer.bag.analyze import analyze_bag, compare_records
+    from curla_trainer.bag.cdr import joint_state_values, leading_stamp_ns
+    from curla_trainer.bag.reader import BagReader
+    from curla_trainer.ros.recorder_node import RecorderNode
+
+    bag = tmp_path / 'bag'
+
+    def recorder():
+        ros.add(RecorderNode(context=ros.context, parameter_overrides=[
+            Parameter('bag_dir', value=str(bag)), Parameter('camera_every_train', value=10)]))
+
+    records, statuses, *_ = _run(ros, tmp_path, extra=[Parameter('bag_dir', value=str(bag))],
+                                 before_trainer=recorder)
+    steps = {}
+    frames = []
+    for msg in BagReader(bag).messages([topics.STATUS, topics.IMAGE]):
+        if msg.topic == topics.STATUS:
+            stamp, v = joint_state_values(msg.data)
+            steps[stamp] = (int(v['episode']), v['eval'] >= 0.5, int(v['step']))
+        else:
+            frames.append(leading_stamp_ns(msg.data))  # written before its status
+    frames = [steps.get(stamp) for stamp in frames]
+    # Every status is in the bag (the trainer waited for the recorder before step 0) ...
+    assert len(steps) == len(statuses) == 3 * 16
+    # ... with frames of steps 0 and 10 of the training episodes, all 16 of the evaluation
+    episodes = sorted({e for e, _, _ in steps.values()})
+    want = [(e, False, k) for e in episodes[:2] for k in (0, 10)] + [
+        (episodes[2], True, k) for k in range(16)]
+    assert frames == want
+    # ... and the last reward and summary arrived before the bag closed.
+    analyses, warnings = analyze_bag(bag)
+    assert warnings == [] and [a.complete for a in analyses] == [True] * 3
+    for analysis, live in zip(analyses, records, strict=True):
+        assert compare_records(analysis.record, live) == {}
+
+
+def test_without_its_recorder_the_trainer_starts_after_recorder_wait_s(ros, tmp_path):
+    t0 = time.monotonic()
+    records, *_ = _run(ros, tmp_path, extra=[Parameter('bag_dir', value=str(tmp_path / 'b')),
+                                             Parameter('recorder_wait_s', value=2.0)])
+    assert len(records) == 3
+    assert time.monotonic() - t0 > 2.0 + 1.0    # recorder_wait_s, then settle_s
+    assert not (tmp_path / 'b').exists()        # the trainer itself records nothing
 
 
 def test_trainer_parameters_are_fixed_once_started_except_the_stall_timeout(ros):

@@ -144,7 +144,6 @@ class TrainerNode(Node):
         self._start_gate = SettleGate(self.p['settle_s'])
         self._lockstep_since: float | None = None
         self._recorder_waived = False
-        self._rewards_sent = self._summaries_sent = 0
         self._plan = None
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.2, self._watchdog, clock=steady)
@@ -257,7 +256,6 @@ class TrainerNode(Node):
         self._last_status = time.monotonic()
         decision = self.core.on_step(values, ns_from_stamp(msg.header.stamp))
         self._steps += 1
-        self._rewards_sent += 1
         self._pub_reward.publish(reward_msg(msg.header.stamp, decision.reward, decision.done,
                                             decision.truncated, episode, step))
         if decision.done:
@@ -268,7 +266,6 @@ class TrainerNode(Node):
         self.sequence.end()
         wall = max(time.monotonic() - self._ep_wall, 1e-9)
         self.get_logger().info(progress_line(record, self.core.curriculum, record.steps + 1, wall))
-        self._summaries_sent += 1
         self._pub_episode.publish(String(data=self.core.summary(record, sim_episode)))
         if self.core.checkpoint_due and self.core.run_dir is not None:
             self._set_phase(Phase.CHECKPOINTING)
