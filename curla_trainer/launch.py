@@ -48,7 +48,9 @@ section (before the recorder was a node of its own); `resolve` moves them to it.
 # Nodes that get a CPU of their own when there are enough, most critical first. Only one
 # node computes at a time in lockstep, but the others' message handling (status, reward,
 # the sim's other topics) runs while the encoder encodes; on two cores the kernel used to
-# put that work on the encoder's core and preempt it (README, "CPU pinning").
+# put that work on the encoder's core and preempt it (README, "CPU pinning"). The recorder
+# is not on the lockstep path: it shares the rest too (on the encoder's CPU, measured in
+# turn with shared and unpinned, it had the lowest training rate; bench/README.md).
 DEDICATED_CPU_ORDER = ('curla_encoder', 'curla_sim', 'curla_agent')
 
 

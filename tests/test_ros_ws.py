@@ -51,6 +51,16 @@ def test_cpu_plan_gives_the_encoder_its_own_cpu_on_two():
     assert all(plan[n] == {0} for n in names if n != 'curla_encoder')
 
 
+def test_cpu_plan_keeps_the_recorder_off_the_encoders_cpu():
+    from curla_trainer.launch import cpu_plan
+
+    names = [node for node, _ in (RECORDER, *NODES)]
+    two = cpu_plan(names, cpus=[0, 1])
+    assert two['curla_encoder'] == {1} and two['curla_recorder'] == {0}
+    four = cpu_plan(names, cpus=range(4))
+    assert four['curla_recorder'] == four['curla_trainer'] == {0}
+
+
 def test_cpu_plan_dedicates_in_order_and_keeps_one_cpu_shared():
     from curla_trainer.launch import cpu_plan
 
