@@ -73,7 +73,7 @@ def bench_graph(steps: int, track: str = DEFAULT_TRACK, traffic: int = 0, warmup
 
     The graph's nodes get `curla train`'s CPU affinities unless `pin` is False; the
     in-process loop runs unpinned (it is one thread). With `train`, the comparison is
-    instead the training graph (PPO updates, the bag recorder, TensorBoard, metrics and
+    instead the training graph (PPO updates, the recorder node, TensorBoard, metrics and
     checkpoints, as `curla train` runs it) against the bare graph (the same nodes
     evaluating: no learning, nothing recorded), bare - train - bare.
     """
