@@ -240,48 +240,140 @@ def test_recording_policy():
         RecordingConfig(camera_every_train=-1)
 
 
+def _held(topic, ns, receive_ns=0):
+    from curla_trainer.bag.recording import Received
+
+    return Received(topic, b'frame %d' % ns, receive_ns, ns)
+
+
+@pytest.mark.unit
+def test_frame_gate_decides_each_frame_by_the_status_of_its_stamp():
+    from curla_trainer.bag.recording import FrameGate
+
+    gate = FrameGate(RecordingConfig(camera_every_train=3, camera_every_eval=1))
+    kept = []
+    # training steps 0-4, the frame before its status (as the sim publishes them)
+    for step in range(5):
+        ns = 100 + step
+        assert gate.frame(_held(topics.IMAGE, ns)) == []        # held: no status yet
+        kept += gate.status(ns, evaluation=False, step=step)
+    assert [m.stamp_ns for m in kept] == [100, 103]             # steps 0 and 3
+    # evaluation steps 0-2, the status first this time: decided at once
+    for step in range(3):
+        ns = 200 + step
+        assert gate.status(ns, evaluation=True, step=step) == []
+        assert gate.frame(_held(topics.IMAGE, ns)) == [_held(topics.IMAGE, ns)]
+    # a training step 7 (not kept) and step 3 of another camera stream
+    assert gate.status(300, evaluation=False, step=7) == []
+    assert gate.frame(_held(topics.IMAGE, 300)) == []
+    assert gate.frame(_held(topics.CHASE_IMAGE, 301)) == []
+    assert gate.status(301, evaluation=False, step=3) == [_held(topics.CHASE_IMAGE, 301)]
+    # a frame whose status never comes is kept once a later status shows it cannot
+    assert gate.frame(_held(topics.IMAGE, 400)) == []
+    assert gate.status(401, evaluation=False, step=1) == [_held(topics.IMAGE, 400)]
+    assert gate.frame(_held(topics.IMAGE, 350)) == [_held(topics.IMAGE, 350)]  # too late
+    # ... and so is one still held when the bag closes
+    assert gate.frame(_held(topics.IMAGE, 500)) == []
+    assert gate.flush() == [_held(topics.IMAGE, 500)] and gate.flush() == []
+
+
+@pytest.mark.unit
+def test_frame_gate_holds_a_bounded_number_of_frames():
+    from curla_trainer.bag.recording import FrameGate
+
+    gate = FrameGate(RecordingConfig(camera_every_train=0))
+    out = [gate.frame(_held(topics.IMAGE, ns)) for ns in range(FrameGate.MAX_HELD + 2)]
+    assert sum(out, []) == [_held(topics.IMAGE, 0), _held(topics.IMAGE, 1)]  # oldest out
+
+
+def _status(ns, step, evaluation):
+    from curla_trainer.bag.synthetic import joint_state
+
+    values = {name: 0.0 for name in topics.STATUS_FIELDS}
+    values.update(step=step, eval=float(evaluation), episode=0)
+    return joint_state(ns, values)
+
+
+@pytest.mark.unit
+def test_recording_keeps_frames_by_episode_kind_in_receive_order(tmp_path):
+    from curla_trainer.bag.recording import Recording
+    from curla_trainer.bag.synthetic import TYPES, image, string
+
+    table = [(t, TYPES[t], [LATCHED if t == topics.EPISODE else QosSpec()])
+             for t in (topics.IMAGE, topics.STATUS, topics.EPISODE)]
+    recording = Recording(tmp_path / 'b', table,
+                          RecordingConfig(camera_every_train=2, camera_every_eval=1))
+    pixels = np.zeros((2, 3, 3), np.uint8)
+    wall = 1_700_000_000_000_000_000
+    episodes = [(False, 5), (True, 3), (False, 3)]   # (evaluation, steps)
+    ns = 1_000_000_000
+    for evaluation, steps in episodes:
+        for step in range(steps):
+            recording.record(topics.IMAGE, image(ns, pixels), wall + ns)
+            recording.record(topics.STATUS, _status(ns, step, evaluation), wall + ns + 1)
+            ns += 50_000_000
+        recording.record(topics.EPISODE, string('{"episode": 0}'), wall + ns)
+    recording.record(topics.IMAGE, image(ns, pixels), wall + ns)   # its status never came
+    recording.close()
+
+    got = list(BagReader(tmp_path / 'b').messages())
+    t = [1_000_000_000 + 50_000_000 * i for i in range(12)]
+    images = [m.publish_time_ns for m in got if m.topic == topics.IMAGE]
+    # training steps 0, 2, 4; every evaluation frame; training steps 0, 2; the last, kept
+    assert images == [t[0], t[2], t[4], t[5], t[6], t[7], t[8], t[10], t[11]]
+    assert recording.received == {topics.IMAGE: 12, topics.STATUS: 11, topics.EPISODE: 3}
+    # a held frame is written before its status, with its own receive time: file order
+    # stays receive order
+    assert [m.log_time_ns for m in got] == sorted(m.log_time_ns for m in got)
+    assert [m.publish_time_ns for m in got if m.topic == topics.EPISODE] == [t[4], t[7], t[10]]
+
+
 @pytest.mark.node
 def test_recorder_node_writes_received_bytes(tmp_path, ros):
     from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import Image
+    from sensor_msgs.msg import Image, JointState
     from std_msgs.msg import String
 
-    from curla_sim.ros.common import LATCHED_QOS, LOCKSTEP_QOS, stamp_from_ns
+    from curla_sim.ros.common import LATCHED_QOS, LOCKSTEP_QOS, named_values, stamp_from_ns
     from curla_trainer.ros.recorder import BagRecorder
 
     pub_node = ros.node('pub')
     rec_node = ros.node('rec')
     recorder = BagRecorder(
         rec_node, tmp_path / 'rec',
-        [(topics.IMAGE, Image, LOCKSTEP_QOS), (topics.EPISODE, String, LATCHED_QOS)],
+        [(topics.IMAGE, Image, LOCKSTEP_QOS), (topics.STATUS, JointState, LOCKSTEP_QOS),
+         (topics.EPISODE, String, LATCHED_QOS)],
         RecordingConfig(camera_every_train=2, camera_every_eval=1),
     )
     img_pub = pub_node.create_publisher(Image, topics.IMAGE, LOCKSTEP_QOS)
+    status_pub = pub_node.create_publisher(JointState, topics.STATUS, LOCKSTEP_QOS)
     ep_pub = pub_node.create_publisher(String, topics.EPISODE, LATCHED_QOS)
-    ros.spin_until(lambda: img_pub.get_subscription_count() >= 1)
+    ros.spin_until(lambda: img_pub.get_subscription_count() >= 1
+                   and status_pub.get_subscription_count() >= 1)
     sent = []
 
-    def publish(k, evaluation):
+    def publish(k, step, evaluation):
+        stamp = stamp_from_ns(1_000_000 * (k + 1))
         img = Image(height=1, width=2, encoding='mono8', step=2, data=bytes([k, k + 1]))
-        img.header.stamp = stamp_from_ns(1_000_000 * (k + 1))
+        img.header.stamp = stamp
         img_pub.publish(img)
+        status_pub.publish(named_values(stamp, {'step': step, 'eval': float(evaluation)}))
         sent.append((evaluation, img, 1_000_000 * (k + 1)))
-        count = recorder._frames.get(topics.IMAGE, 0)
-        ros.spin_until(lambda: recorder._frames.get(topics.IMAGE, 0) != count, timeout=2)
+        count = recorder.received.get(topics.STATUS, 0)
+        ros.spin_until(lambda: recorder.received.get(topics.STATUS, 0) != count
+                       and recorder.received.get(topics.IMAGE, 0) == k + 1, timeout=2)
 
-    recorder.start_episode(evaluation=False)
     for k in range(5):
-        publish(k, False)
-    recorder.start_episode(evaluation=True)
+        publish(k, k, False)
     for k in range(5, 8):
-        publish(k, True)
+        publish(k, k - 5, True)
     ep_pub.publish(String(data='{"episode": 0}'))
     ros.spin_until(lambda: recorder.writer._topics[topics.EPISODE].count > 0, timeout=2)
     recorder.close()
 
     got = list(BagReader(tmp_path / 'rec').messages())
     images = [m for m in got if m.topic == topics.IMAGE]
-    # training frames 0, 2, 4 of the first episode, then every eval frame
+    # training steps 0, 2, 4 of the first episode, then every eval frame
     want = [sent[i] for i in (0, 2, 4, 5, 6, 7)]
     # Compare decoded messages: CDR padding bytes are not initialised, so raw bytes of the
     # same message can differ between serialize_message and what the middleware sent.

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from curla_trainer.launch import DEFAULT_PARAMS, NODES
+from curla_trainer.launch import DEFAULT_PARAMS, NODES, RECORDER
 
 pytestmark = pytest.mark.unit
 
@@ -28,13 +28,17 @@ def test_launch_nodes_match_the_cli_launcher():
     assert [name for name, _ in launch_nodes] == [name for name, _ in NODES]
     for (name, executable), (_, module) in zip(launch_nodes, NODES, strict=True):
         assert scripts[executable] == module, name
+    recorder = next(n for n in tree.body if isinstance(n, ast.Assign)
+                    and n.targets[0].id == 'RECORDER')
+    name, executable = ast.literal_eval(recorder.value)
+    assert (name, scripts[executable]) == RECORDER
 
 
 def test_yaml_has_a_section_per_node_and_nothing_else():
     import yaml
 
     params = yaml.safe_load(DEFAULT_PARAMS.read_text())
-    assert set(params) == {name for name, _ in NODES}
+    assert set(params) == {name for name, _ in (RECORDER, *NODES)}
     assert all(set(section) == {'ros__parameters'} for section in params.values())
 
 
@@ -45,6 +49,16 @@ def test_cpu_plan_gives_the_encoder_its_own_cpu_on_two():
     plan = cpu_plan(names, cpus=[0, 1])
     assert plan['curla_encoder'] == {1}
     assert all(plan[n] == {0} for n in names if n != 'curla_encoder')
+
+
+def test_cpu_plan_keeps_the_recorder_off_the_encoders_cpu():
+    from curla_trainer.launch import cpu_plan
+
+    names = [node for node, _ in (RECORDER, *NODES)]
+    two = cpu_plan(names, cpus=[0, 1])
+    assert two['curla_encoder'] == {1} and two['curla_recorder'] == {0}
+    four = cpu_plan(names, cpus=range(4))
+    assert four['curla_recorder'] == four['curla_trainer'] == {0}
 
 
 def test_cpu_plan_dedicates_in_order_and_keeps_one_cpu_shared():
@@ -101,8 +115,8 @@ def test_launch_file_pins_like_the_cli(monkeypatch):
                                                   'curla.launch.py')
     launch_file = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(launch_file)
-    plan = cpu_plan([name for name, _ in NODES])
-    for name, _ in NODES:
+    plan = cpu_plan([name for name, _ in (RECORDER, *NODES)])
+    for name, _ in (RECORDER, *NODES):
         want = f'taskset -c {",".join(str(c) for c in sorted(plan[name]))}' if plan else None
         assert launch_file._prefix(name) == want, name
     monkeypatch.setenv('CURLA_PIN', '0')
