@@ -1,0 +1,52 @@
+curla_sim:
+  ros__parameters:
+    track: highway
+    control_period: 0.05
+    substeps: 5
+    camera_width: 160
+    camera_height: 80
+    max_traffic: 30
+    mode: lockstep
+curla_encoder:
+  ros__parameters:
+    target: segmentation
+    weights: ''
+    threads: 1
+    backend: onnxruntime
+curla_agent:
+  ros__parameters:
+    mode: train
+    checkpoint_dir: /work/main/runs/study-paper-sca-s2/checkpoints
+    tensorboard_dir: /work/main/runs/study-paper-sca-s2/tb/agent
+    load_on_start: false
+    policy_file: ''
+    seed: 2
+curla_trainer:
+  ros__parameters:
+    agent: sca
+    track: highway
+    train_episodes: 3500
+    switch_episode: 1500
+    eval_every: 10
+    eval_episodes: 1
+    total_steps: 100000
+    switch_step: 0
+    switch_fraction: 0.42857142857142855
+    eval_every_steps: 0
+    laps: 3.0
+    traffic: 20
+    seed: 2
+    switch_mode: fixed
+    start_policy: checkpoint
+    max_episode_steps: 0
+    checkpoint_every: 10
+    camera_every_train: 10
+    camera_every_eval: 1
+    stall_timeout_s: 10.0
+    run_dir: /work/main/runs/study-paper-sca-s2
+    bag_dir: ''
+    resume: false
+    eval_actions:
+    - mean
+    - expected
+    evaluate_episodes: 0
