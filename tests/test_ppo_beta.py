@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from test_ppo_update import fill  # one rollout filler for the PPO tests
 
 from curla_agent.errors import CheckpointError, CurlaAgentError
 from curla_agent.ppo import PPOConfig, PPOLearner, ppo_loss
@@ -18,17 +19,6 @@ TINY = PPOConfig(z_dim=4, n_measurements=2, pi_hidden=(8,), vf_hidden=(8,), hori
                  batch_size=4, epochs=2, action_distribution='beta')
 LOW, HIGH = np.array([-1.0, 0.0]), np.array([1.0, 1.0])
 OBS = np.ones(6, np.float32)
-
-
-def fill(learner, seed=1, n=None):
-    rng = np.random.default_rng(seed)
-    n = learner.config.horizon if n is None else n
-    for t in range(n):
-        obs = rng.standard_normal(learner.config.obs_dim).astype(np.float32)
-        act = learner.act(obs)
-        learner.add(obs, act.raw_action, act.log_prob, act.value, float(rng.random()),
-                    done=(t % 7 == 6))
-    return rng.standard_normal(learner.config.obs_dim).astype(np.float32)
 
 
 def with_concentrations(learner, alpha, beta):

@@ -159,6 +159,14 @@ def _node_pids(run_dir) -> list[int]:
     return [int(p) for p in out.stdout.split()]
 
 
+def _kill_node(run_dir, module: str) -> None:
+    """SIGKILL the one process of node `module` (e.g. 'agent_node') in this run's graph."""
+    pids = subprocess.run(['pgrep', '-f', f'{module} --ros-args --params-file {run_dir}'],
+                          capture_output=True, text=True).stdout.split()
+    assert len(pids) == 1, pids
+    os.kill(int(pids[0]), signal.SIGKILL)
+
+
 def _wait_for_episodes(run_dir, n: int, timeout: float) -> None:
     deadline = time.monotonic() + timeout
     metrics = run_dir / 'metrics.csv'
@@ -204,11 +212,7 @@ def test_a_killed_recorder_is_restarted_and_the_run_goes_on(tmp_path):
     run_dir = tmp_path / 'runs' / 'rec'
     try:
         _wait_for_episodes(run_dir, 2, timeout=120)
-        recorder = subprocess.run(
-            ['pgrep', '-f', f'recorder_node --ros-args --params-file {run_dir}'],
-            capture_output=True, text=True).stdout.split()
-        assert len(recorder) == 1
-        os.kill(int(recorder[0]), signal.SIGKILL)
+        _kill_node(run_dir, 'recorder_node')
         out, _ = proc.communicate(timeout=240)
     finally:
         if proc.poll() is None:
@@ -260,10 +264,7 @@ def test_a_killed_node_restarts_the_graph_from_the_checkpoint(tmp_path):
     try:
         # checkpoint_every is 10 episodes: kill the agent after the first checkpoint
         _wait_for_episodes(run_dir, 12, timeout=180)
-        agent = subprocess.run(['pgrep', '-f', f'agent_node --ros-args --params-file {run_dir}'],
-                               capture_output=True, text=True).stdout.split()
-        assert len(agent) == 1
-        os.kill(int(agent[0]), signal.SIGKILL)
+        _kill_node(run_dir, 'agent_node')
         out, _ = proc.communicate(timeout=240)
     finally:
         if proc.poll() is None:
