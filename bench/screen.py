@@ -27,6 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from curla_trainer import launch  # noqa: E402
 from curla_trainer.errors import ConfigError  # noqa: E402
+from curla_trainer.study import load_arms  # noqa: E402
 
 ARMS_FILE = Path(__file__).resolve().parent / 'screens.yaml'
 FINAL_BLOCKS = {
@@ -39,12 +40,15 @@ FINAL_BLOCKS = {
 
 
 def arm_params(arm: str, arms_file: Path = ARMS_FILE) -> dict:
-    """curla.yaml with the arm's overrides (a params file for `curla train --params`)."""
-    arms = launch.load_yaml(arms_file)
+    """curla.yaml with the arm's overrides (a params file for `curla train --params`).
+
+    The arms file is read and checked as the study's arms are (`study.load_arms`).
+    """
+    arms = load_arms(arms_file)
     if arm not in arms:
         raise ConfigError(f'unknown arm {arm!r}; {arms_file} has {", ".join(arms)}')
     params = copy.deepcopy(launch.load_yaml(launch.DEFAULT_PARAMS))
-    for node, overrides in (arms[arm] or {}).items():
+    for node, overrides in arms[arm].items():
         launch.node_params(params, node).update(overrides)
     return params
 
