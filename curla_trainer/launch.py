@@ -331,10 +331,29 @@ def run_graph(params: dict, run_dir: Path, poll: float = 0.5, echo=progress_filt
         return 128 + stop.signum
 
 
+RESTARTS = 'restarts.json'
+"""The run's list of node deaths and what was done about each, in its run directory."""
+
+
 def _write_restarts(run_dir: Path, restarts: list[dict]) -> None:
     import json
 
-    (run_dir / 'restarts.json').write_text(json.dumps(restarts, indent=2) + '\n')
+    from curla_sim.files import atomic_write_text
+
+    # Atomic: the trainer node reads it while the run goes on (recorder_restarts).
+    atomic_write_text(run_dir / RESTARTS, json.dumps(restarts, indent=2) + '\n')
+
+
+def recorder_restarts(run_dir: Path) -> int:
+    """How many times this run's recorder was started again (0 without a restarts file)."""
+    import json
+
+    try:
+        restarts = json.loads((Path(run_dir) / RESTARTS).read_text())
+    except FileNotFoundError:
+        return 0
+    return sum(r.get('node') == RECORDER[0] and r.get('action') == 'restarted'
+               for r in restarts)
 
 
 class RecorderRestarts:
@@ -350,7 +369,8 @@ class RecorderRestarts:
         again = self.count <= self.limit
         lines = '\n  '.join(proc.last_lines())
         action = (f'recorder restart {self.count} of at most {self.limit} (a new file of '
-                  'the same bag; what was published meanwhile is not in it)' if again else
+                  'the same bag; it misses the rest of the episode under way, and the next '
+                  'episode waits for it)' if again else
                   f'the recorder died {self.count} times: the run goes on WITHOUT recording '
                   'its bag')
         print(f'curla train: node {proc.name} exited ({proc.proc.returncode}); last lines '

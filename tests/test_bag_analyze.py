@@ -135,3 +135,14 @@ def test_analyze_skips_an_episode_the_trainer_restarted():
     assert not analyses[3].complete and analyses[3].record.episode == 4  # no summary: sim id
     # Without summaries nothing tells a restart from an episode: every group is kept.
     assert len(analyze_steps([abandoned, *shifted], {})) == 5
+
+
+@pytest.mark.unit
+def test_an_episode_with_a_gap_in_its_states_is_not_complete(tmp_path):
+    # A recorder restarted during an episode records its tail only, or misses its middle:
+    # the tracker may still reach the end, but the record would be of part of it.
+    steps, _, summaries = synthetic_run()
+    gap = [s for s in steps if not (s['episode'] == 1 and 10 <= s['status']['step'] < 20)]
+    analyses, _ = analyze_bag(write_run_bag(tmp_path / 'gap', gap, summaries))
+    assert [a.complete for a in analyses] == [True, False, True, False]
+    assert analyses[1].record.termination is Termination.LAPS_DONE  # reached, yet not whole

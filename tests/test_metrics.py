@@ -105,18 +105,24 @@ PUBLISHED = sorted((REPO / 'docs' / 'results').rglob('metrics.csv'))
 
 
 @pytest.mark.parametrize('path', PUBLISHED, ids=lambda p: str(p.relative_to(REPO)))
-def test_published_metrics_from_before_the_worker_column_read_and_plot(path, tmp_path):
+def test_published_metrics_read_and_plot(path, tmp_path):
     from curla_trainer.plots import FIGURES, load_run, series
 
     header = path.read_text().splitlines()[0].split(',')
-    assert 'worker' not in header  # written before the column: they must keep reading
     records = read_records(path)
-    assert records and all(r.worker == 0 for r in records)
+    assert records
+    if 'worker' not in header:  # written before the column: every row is worker 0
+        assert all(r.worker == 0 for r in records)
     run = load_run(path.parent)
     assert run.records == records
     for spec in FIGURES:
         x, _ = series(run, spec)
         assert (x[1:] >= x[:-1]).all()
+
+
+def test_some_published_metrics_are_from_before_the_worker_column():
+    # The study's files were written before the column; they keep the old read path tested.
+    assert any('worker' not in p.read_text().splitlines()[0].split(',') for p in PUBLISHED)
 
 
 def test_appending_to_a_file_without_the_later_columns_upgrades_it(tmp_path):

@@ -228,10 +228,16 @@ def test_a_killed_recorder_is_restarted_and_the_run_goes_on(tmp_path):
     assert sorted(p.name for p in bag.glob('*.mcap')) == ['rec_0.mcap', 'rec_1.mcap']
     analyses, warnings = analyze_bag(bag)
     assert len(warnings) == 1 and 'rec_0.mcap' in warnings[0]   # killed: read to its chunk
-    # The episodes after the restart are whole in the new file.
-    last = {a.record.episode: a for a in analyses if a.complete}
-    assert records[-1].episode in last
-    assert compare_records(last[records[-1].episode].record, records[-1]) == {}
+    # The episodes published while no recorder ran (the one under way at the kill, and
+    # what the dead recorder had not flushed) are missing; every one after them waited for
+    # the new recorder and is whole, as the run's metrics have it.
+    assert 'the new recorder joined after' in (run_dir / 'logs' / 'curla_trainer.log').read_text()
+    whole = {a.record.episode: a.record for a in analyses if a.complete}
+    missing = sorted(set(range(len(records))) - set(whole))
+    assert missing and missing == list(range(missing[0], missing[-1] + 1)), missing
+    assert missing[-1] < records[-1].episode
+    for episode, record in whole.items():
+        assert compare_records(record, records[episode]) == {}
 
 
 @pytest.mark.unit
@@ -336,3 +342,33 @@ def test_a_domain_set_by_hand_is_not_handed_to_a_coordinated_run(monkeypatch):
         monkeypatch.delenv('ROS_DOMAIN_ID')
         with launch.private_domain() as (other, explicit):
             assert not explicit and other != mine == '1'
+
+
+@pytest.mark.unit
+def test_the_trainer_reads_recorder_restarts_and_tells_a_new_recorder(tmp_path):
+    from curla_trainer.launch import RecorderRestarts, recorder_restarts
+    from curla_trainer.ros.trainer_node import new_reader_on_each
+
+    assert recorder_restarts(tmp_path) == 0   # no file yet
+
+    class Dead:
+        name, log_path = 'curla_recorder', str(tmp_path / 'curla_recorder.log')
+        proc = type('P', (), {'returncode': -9})()
+
+        def last_lines(self):
+            return []
+
+    restarts = [{'node': 'curla_agent', 'action': 'restarted'}]  # a graph restart
+    watcher = RecorderRestarts(tmp_path, restarts, limit=1)
+    watcher.died(Dead())
+    assert recorder_restarts(tmp_path) == 1
+    watcher.died(Dead())                      # past the limit: recording stopped
+    assert recorder_restarts(tmp_path) == 1
+    # The dead recorder's readers linger: only a GID that was not there counts.
+    before = {'/odom': frozenset({b'old'}), '/image': frozenset({b'enc', b'old'})}
+    assert not new_reader_on_each(before, before)
+    assert not new_reader_on_each(before, {'/odom': frozenset({b'old', b'new'}),
+                                           '/image': frozenset({b'enc', b'old'})})
+    assert not new_reader_on_each(before, {'/odom': frozenset({b'new'})})
+    assert new_reader_on_each(before, {'/odom': frozenset({b'new'}),
+                                       '/image': frozenset({b'enc', b'new'})})

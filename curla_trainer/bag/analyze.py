@@ -39,7 +39,8 @@ class EpisodeAnalysis:
     steps: list[Step]
     """The joined states of the episode, step 0 first."""
     complete: bool
-    """False when the bag ends before the episode does (killed run: termination aborted)."""
+    """False when the bag ends before the episode does (killed run: termination aborted),
+    or misses some of its states (its recorder was restarted during it)."""
     done_matches: bool
     """The recomputed end is the step the trainer marked done = 1."""
     summary: dict = field(default_factory=dict)
@@ -132,7 +133,10 @@ def analyze_steps(steps: Iterable[Step], summaries: Mapping[int, dict] | None = 
             if outcome.done:
                 end_step = step
                 break
-        complete = tracker.done
+        # A recorder restarted during the episode left a gap in its states (or a head
+        # only): the record would be of part of it.
+        whole = all(int(step.reward.get('step', i)) == i for i, step in enumerate(used))
+        complete = tracker.done and whole
         if not complete:
             tracker.abort()
         marked = next((s for s in group if s.reward.get('done', 0.0) >= 0.5), None)

@@ -21,6 +21,13 @@ subscriptions too (at most `recorder_wait_s`), and at the end the node exits onl
 every reliable reader of its reward and summary topics (the recorder among them) has
 acknowledged the last reward and summary, at most DRAIN_S later; the launcher then stops
 the recorder, which takes what is still queued and finalizes the bag.
+
+A recorder that died is started again by the launcher, which lists the restart in the
+run's restarts.json before it starts the new process. The node reads that file on its
+watchdog tick; the episode under way goes on (the bag misses its end), and the next one
+waits for the new recorder: until each recorded topic has a reader it did not have when
+the restart was listed (the dead recorder's readers linger in the graph for ~20 s, so
+counting readers would not do), at most `recorder_wait_s`.
 """
 
 import json
@@ -54,6 +61,7 @@ from curla_sim.ros.params import declare_config
 from curla_sim.track import get_track
 from curla_trainer.episode import Termination
 from curla_trainer.errors import ConfigError
+from curla_trainer.launch import recorder_restarts
 from curla_trainer.trainer import (
     SettleGate,
     TrainerCore,
@@ -83,7 +91,8 @@ class TrainerNodeParams:
     settle_s: float = 1.0
     """Wait this long for the graph to settle before the first episode."""
     recorder_wait_s: float = 30.0
-    """With a bag: wait at most this long for the recorder before the first episode."""
+    """With a bag: wait at most this long for the recorder before the first episode, and
+    for a restarted recorder before the episode after its restart."""
 
 
 RUNTIME_PARAMS = ('stall_timeout_s',)
@@ -97,8 +106,14 @@ class Phase(Enum):
     RESETTING = 'resetting'
     RUNNING = 'running'
     CHECKPOINTING = 'checkpointing'
+    AWAITING_RECORDER = 'awaiting recorder'
     FINISHING = 'finishing'
     FINISHED = 'finished'
+
+
+def new_reader_on_each(before: dict[str, frozenset], now: dict[str, frozenset]) -> bool:
+    """Every topic of `before` has a reader (a GID) now that it did not have then."""
+    return all(now.get(topic, frozenset()) - gids for topic, gids in before.items())
 
 
 class TrainerNode(Node):
@@ -145,6 +160,9 @@ class TrainerNode(Node):
         self._lockstep_since: float | None = None
         self._recorder_waived = False
         self._plan = None
+        self._recorder_restarts = 0
+        self._recorder_restarts = self._count_recorder_restarts()
+        self._old_readers: dict[str, frozenset] | None = None
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.2, self._watchdog, clock=steady)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -175,8 +193,16 @@ class TrainerNode(Node):
         if plan is None:
             self._finish()
             return
-        self._set_phase(Phase.CONFIGURING)
         self._plan = plan
+        if self._old_readers is not None:
+            self._set_phase(Phase.AWAITING_RECORDER)
+            return
+        self._configure()
+
+    def _configure(self) -> None:
+        """Send the planned episode's parameters to the sim and the agent."""
+        plan = self._plan
+        self._set_phase(Phase.CONFIGURING)
         sim = [Parameter('seed', value=int(plan.seed)), Parameter('traffic', value=plan.traffic),
                Parameter('start_s', value=float(plan.start_s)),
                Parameter('evaluation', value=bool(plan.evaluation))]
@@ -322,12 +348,52 @@ class TrainerNode(Node):
             return True
         return False
 
+    # --- a restarted recorder -------------------------------------------------------
+    RECORDED = (topics.REWARD, topics.EPISODE, topics.ODOM, topics.IMAGE)
+    """Topics whose readers tell a new recorder (it is the only reader of /odom)."""
+
+    def _count_recorder_restarts(self) -> int:
+        if not (self.p['bag_dir'] and self.core.run_dir):
+            return 0
+        try:
+            return recorder_restarts(self.core.run_dir)
+        except (OSError, ValueError) as exc:  # a file this node cannot read: no waiting
+            self.get_logger().warning(f'cannot read the run\'s restarts file: {exc}')
+            return self._recorder_restarts
+
+    def _readers(self) -> dict[str, frozenset]:
+        return {topic: frozenset(bytes(info.endpoint_gid) for info in
+                                 self.get_subscriptions_info_by_topic(topic))
+                for topic in self.RECORDED}
+
+    def _watch_recorder(self) -> None:
+        """Note a recorder restart listed since the last tick: the next episode waits."""
+        count = self._count_recorder_restarts()
+        if count > self._recorder_restarts:
+            self._recorder_restarts = count
+            self._old_readers = self._readers()
+            self.get_logger().info('the recorder was restarted: the next episode waits for it')
+
+    def _recorder_back(self, waited: float) -> None:
+        if new_reader_on_each(self._old_readers, self._readers()):
+            self.get_logger().info(f'the new recorder joined after {waited:.1f} s')
+        elif waited > self.p['recorder_wait_s']:
+            self.get_logger().warning(
+                f'no new recorder after {self.p["recorder_wait_s"]} s; going on (the bag '
+                'misses what is published before it joins)')
+        else:
+            return
+        self._old_readers = None
+        self._configure()
+
     # --- watchdog --------------------------------------------------------------------
     def _watchdog(self) -> None:
         if self.phase is Phase.FINISHING:
             self._drain()
             return
         now = time.monotonic()
+        if self.p['bag_dir']:
+            self._watch_recorder()
         if not self._start_gate.opened:
             # Services up, and every lockstep topic has both ends: a step 0 published
             # before the encoder or the agent listens would stall the first episode.
@@ -345,7 +411,9 @@ class TrainerNode(Node):
                 self._start_next()
             return
         waited = now - self._phase_since
-        if self.phase is Phase.RESETTING and waited > 3.0:
+        if self.phase is Phase.AWAITING_RECORDER:
+            self._recorder_back(waited)
+        elif self.phase is Phase.RESETTING and waited > 3.0:
             self.get_logger().warning('no first observation 3 s after reset; resetting again')
             self._request_reset()
         elif self.phase is Phase.RUNNING and self._steps == 1 and now - self._last_status > 2.0:
