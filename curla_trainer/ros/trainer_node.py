@@ -358,7 +358,7 @@ class TrainerNode(Node):
         try:
             return recorder_restarts(self.core.run_dir)
         except (OSError, ValueError) as exc:  # a file this node cannot read: no waiting
-            self.get_logger().warning(f'cannot read the run\'s restarts file: {exc}')
+            self.get_logger().warning(f'cannot read the restarts file of the run: {exc}')
             return self._recorder_restarts
 
     def _readers(self) -> dict[str, frozenset]:
