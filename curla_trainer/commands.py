@@ -334,16 +334,27 @@ def _register_graph(subparsers) -> None:
     bench.add_argument('--train', action='store_true',
                        help='time the training graph (learning, bag, TensorBoard) against '
                             'the bare graph instead of the in-process loop')
+    bench.add_argument('--train-parts', action='store_true',
+                       help='as --train, adding the parts of training one at a time (PPO '
+                            'updates, run files, TensorBoard, the bag): what each costs')
+    bench.add_argument('--rounds', type=int, default=1,
+                       help='with --train: time the training graph this many times, each '
+                            'between two bare runs; train_ratio is the median (default 1)')
     bench.add_argument('--json', action='store_true', help='print one JSON object')
     bench.set_defaults(handler=_graph_bench)
 
 
 def _graph_bench(args) -> int:
+    from curla_trainer.errors import ConfigError
+
+    if args.rounds < 1:
+        raise ConfigError(f'--rounds {args.rounds}: give 1 or more')
     from curla_sim.report import print_result
     from curla_trainer.ros.bench import bench_graph
 
     result = bench_graph(args.steps, args.track, args.traffic, weights=args.weights,
-                         pin=not args.no_pin, train=args.train)
+                         pin=not args.no_pin, train=args.train, parts=args.train_parts,
+                         rounds=args.rounds)
     print_result(result, args.json)
     return 0
 

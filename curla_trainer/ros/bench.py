@@ -7,8 +7,10 @@ seen by a probe node, after a warm-up.
 
 import contextlib
 import os
+import statistics
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import rclpy
@@ -68,14 +70,17 @@ def _inprocess(steps: int, weights: str, track: str, traffic: int) -> float:
 
 
 def bench_graph(steps: int, track: str = DEFAULT_TRACK, traffic: int = 0, warmup: int = 50,
-                weights: str | None = None, pin: bool = True, train: bool = False) -> dict:
+                weights: str | None = None, pin: bool = True, train: bool = False,
+                parts: bool = False, rounds: int = 1) -> dict:
     """Steps/s of the graph and of the in-process loop, measured in one run.
 
     The graph's nodes get `curla train`'s CPU affinities unless `pin` is False; the
     in-process loop runs unpinned (it is one thread). With `train`, the comparison is
     instead the training graph (PPO updates, the recorder node, TensorBoard, metrics and
     checkpoints, as `curla train` runs it) against the bare graph (the same nodes
-    evaluating: no learning, nothing recorded), bare - train - bare.
+    evaluating: no learning, nothing recorded), bare - train - bare. With `parts`, the
+    training graph is built up one part at a time (TRAIN_PARTS), each timed, to say which
+    part costs what.
     """
     with tempfile.TemporaryDirectory() as tmp, launch.private_domain() as (domain, _):
         # The nodes and this process's probe meet on the run's own domain.
@@ -90,8 +95,9 @@ def bench_graph(steps: int, track: str = DEFAULT_TRACK, traffic: int = 0, warmup
         launch.node_params(params, 'curla_sim')['track'] = track
         names = [node for node, _ in (launch.RECORDER, *launch.NODES)]
         plan = launch.cpu_plan(names) if pin else {}
-        if train:
-            return _bench_train(params, tmp, steps, warmup, plan, track, traffic)
+        if train or parts:
+            return _bench_train(params, tmp, steps, warmup, plan, track, traffic, parts,
+                                rounds)
         inproc_a = _inprocess(steps // 2, weights, track, traffic)
         graph_rate = _time_graph(params, tmp / 'graph', steps, warmup, plan)
         inproc_b = _inprocess(steps - steps // 2, weights, track, traffic)
@@ -104,30 +110,95 @@ def bench_graph(steps: int, track: str = DEFAULT_TRACK, traffic: int = 0, warmup
     }
 
 
-def _bench_train(params: dict, tmp: Path, steps: int, warmup: int, plan: dict, track: str,
-                 traffic: int) -> dict:
+TRAIN_PARTS = ('learn', 'files', 'tensorboard', 'bag')
+"""What `curla train` adds to the bare graph, in the order `--train-parts` adds them:
+PPO updates; metrics, trainer state and checkpoints every 10 episodes; TensorBoard; the
+recorder node and its bag."""
+
+
+def _train_variant(params: dict, tmp: Path, parts: Sequence[str]) -> dict:
+    """`params` with the parts of training in `parts` switched on (none: the bare graph)."""
     import copy
 
-    bare = copy.deepcopy(params)
-    launch.node_params(bare, 'curla_trainer')['evaluate_episodes'] = 10**6
-    train = copy.deepcopy(params)
+    out = copy.deepcopy(params)
+    trainer, agent = (launch.node_params(out, node) for node in ('curla_trainer', 'curla_agent'))
+    if 'learn' not in parts:
+        trainer['evaluate_episodes'] = 10**6   # every episode an evaluation: no learning
     run_dir = tmp / 'run'
-    launch.node_params(train, 'curla_trainer').update(run_dir=str(run_dir),
-                                                      checkpoint_every=10)
-    launch.set_bag(train, tmp / 'bag')
-    launch.node_params(train, 'curla_agent').update(
-        checkpoint_dir=str(run_dir / 'checkpoints'), tensorboard_dir=str(run_dir / 'tb'))
-    bare_a = _time_graph(bare, tmp / 'bare_a', steps // 2, warmup, plan)
-    train_rate = _time_graph(train, tmp / 'train', steps, warmup, plan)
-    bare_b = _time_graph(bare, tmp / 'bare_b', steps - steps // 2, warmup, plan)
-    bare_rate = 2.0 / (1.0 / bare_a + 1.0 / bare_b)
-    return {
+    if 'files' in parts:
+        trainer.update(run_dir=str(run_dir), checkpoint_every=10)
+        agent['checkpoint_dir'] = str(run_dir / 'checkpoints')
+    if 'tensorboard' in parts:
+        agent['tensorboard_dir'] = str(run_dir / 'tb')
+    if 'bag' in parts:
+        launch.set_bag(out, tmp / 'bag')
+    return out
+
+
+def ratios_to_bare(rates: Sequence[float], bares: Sequence[float]) -> list[float]:
+    """Each timed rate over the bare graph's, the bare runs timed around it.
+
+    rates[i] was timed between bares[i] and bares[i + 1] (harmonic mean, so drift on a
+    shared machine cancels to first order); with only two bares, every rate was timed
+    between the two.
+    """
+    def mean(a: float, b: float) -> float:
+        return 2.0 / (1.0 / a + 1.0 / b)
+
+    if len(bares) == 2:
+        return [rate / mean(*bares) for rate in rates]
+    if len(bares) != len(rates) + 1:
+        raise ValueError(f'{len(rates)} timed rates need {len(rates) + 1} bare runs around '
+                         f'them (or 2), got {len(bares)}')
+    return [rate / mean(a, b) for rate, a, b in zip(rates, bares, bares[1:], strict=False)]
+
+
+def _bench_train(params: dict, tmp: Path, steps: int, warmup: int, plan: dict, track: str,
+                 traffic: int, parts: bool = False, rounds: int = 1) -> dict:
+    """Bare - train - bare, `rounds` times (neighbours share a bare); `parts`: the ladder.
+
+    With `parts`, bare - each prefix of TRAIN_PARTS - bare. Each training figure is held
+    against the bare runs either side of it (ratios_to_bare); train_ratio is the median
+    over the rounds.
+    """
+    ladders = ([TRAIN_PARTS[:k + 1] for k in range(len(TRAIN_PARTS))] if parts
+               else [TRAIN_PARTS] * rounds)
+    bare = _train_variant(params, tmp, ())
+    bares = [_time_graph(bare, tmp / 'bare_0', steps // 2, warmup, plan)]
+    rates = []
+    for i, ladder in enumerate(ladders):
+        name = f'{i}_' + '+'.join(ladder)
+        rates.append(_time_graph(_train_variant(params, tmp / name, ladder), tmp / name,
+                                 steps, warmup, plan))
+        last = i == len(ladders) - 1
+        if not parts or last:
+            bares.append(_time_graph(bare, tmp / f'bare_{i + 1}',
+                                     steps - steps // 2 if last else steps, warmup, plan))
+    ratios = ratios_to_bare(rates, bares)
+    bare_rate = len(bares) / sum(1.0 / b for b in bares)
+    result = {
         'steps': steps, 'track': track, 'traffic': traffic,
-        'train_steps_per_s': round(train_rate, 1), 'bare_graph_steps_per_s': round(bare_rate, 1),
-        'train_ratio': round(train_rate / bare_rate, 3), 'target_train_ratio': 0.85,
-        'bare_runs_steps_per_s': [round(bare_a, 1), round(bare_b, 1)],
+        'train_steps_per_s': round(float(statistics.median(rates)), 1),
+        'bare_graph_steps_per_s': round(bare_rate, 1),
+        'train_ratio': round(float(statistics.median(ratios[-1:] if parts else ratios)), 3),
+        'target_train_ratio': 0.85,
+        'bare_runs_steps_per_s': [round(b, 1) for b in bares],
         'cpu_plan': {node: sorted(cpus) for node, cpus in plan.items()},
     }
+    if parts:
+        # Each rung's ratio to the bare graph, and the milliseconds a step it adds to the
+        # rung below it (the bare graph below the first).
+        names = ['+'.join(ladder) for ladder in ladders]
+        result['parts_ratio'] = {n: round(r, 3) for n, r in zip(names, ratios, strict=True)}
+        below, added = bare_rate, {}
+        for name, rate in zip(names, rates, strict=True):
+            added[name.split('+')[-1]] = round(1e3 / rate - 1e3 / below, 2)
+            below = rate
+        result['parts_ms_per_step'] = added
+    else:
+        result['train_runs_steps_per_s'] = [round(r, 1) for r in rates]
+        result['train_ratios'] = [round(r, 3) for r in ratios]
+    return result
 
 
 def _time_graph(params: dict, tmp: Path, steps: int, warmup: int, plan: dict) -> float:
