@@ -3,7 +3,7 @@ curla_agent:
     action_distribution: linear
     bound_coef: 0.1
     checkpoint_dir: /work/main/runs/screens/sb3bound-s0/checkpoints
-    load_on_start: false
+    load_on_start: true
     mode: train
     policy_file: ''
     tensorboard_dir: /work/main/runs/screens/sb3bound-s0/tb/agent
@@ -28,8 +28,6 @@ curla_trainer:
   ros__parameters:
     agent: curla
     bag_dir: ''
-    camera_every_eval: 1
-    camera_every_train: 10
     checkpoint_every: 10
     end_on_collision: false
     eval_episodes: 1
@@ -37,7 +35,7 @@ curla_trainer:
     eval_every_steps: 15000
     laps: 3.0
     max_episode_steps: 0
-    resume: false
+    resume: true
     run_dir: /work/main/runs/screens/sb3bound-s0
     seed: 0
     stall_timeout_s: 10.0
@@ -50,3 +48,9 @@ curla_trainer:
     track: highway
     traffic: 20
     train_episodes: 3500
+curla_recorder:
+  ros__parameters:
+    camera_every_train: 10
+    camera_every_eval: 1
+    bag_dir: ''
+    bag_continue: false
