@@ -6,8 +6,9 @@ is the first goal), evaluating every `--eval-every-steps` steps. A run directory
 already has a checkpoint is resumed, so a screen can be finished over several sessions.
 When a run ends, its metrics.csv and params.yaml are copied to OUT/<arm>/seed<N>/; with
 `--final-eval` the run's last checkpoint is then evaluated with `curla eval` (deterministic,
-from the lap start) on the empty training lap, with 20 cars, on `oval` and `chicane`, and
-each summary is written there as eval_<block>.json.
+from the lap start) on the empty training lap, with 20 cars, on `oval`, `chicane` and
+`righty` (the shipped clockwise track file), and each summary is written there as
+eval_<block>.json.
 
     .venv/bin/python bench/screen.py --arm sb3param --seeds 0 1 --jobs 2 --final-eval
 """
@@ -36,6 +37,7 @@ FINAL_BLOCKS = {
     'traffic': (['--traffic', '20'], 5),
     'oval': (['--track', 'oval'], 1),
     'chicane': (['--track', 'chicane'], 1),
+    'righty': (['--track', str(ROOT / 'curla_sim' / 'tracks' / 'righty.yaml')], 1),
 }
 
 
