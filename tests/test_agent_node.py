@@ -206,3 +206,23 @@ def test_two_workers_get_controls_on_their_own_topics_and_a_held_step_is_answere
     assert agent.agent.learner.n_updates == 1
     assert ns_from_stamp(got[0][-1].header.stamp) == 102  # the held step's own stamp
     assert [ns_from_stamp(m.header.stamp) for m in got[1]] == [200, 201, 202]
+
+
+@pytest.mark.node
+def test_a_new_eval_round_takes_a_new_snapshot_and_the_same_round_keeps_it(ros):
+    agent = ros.add(AgentNode(context=ros.context, parameter_overrides=[
+        Parameter('workers', value=2)]))
+
+    def evaluate(round_):
+        result = agent.set_parameters([Parameter('mode', value='eval'),
+                                       Parameter('eval_action', value=''),
+                                       Parameter('eval_round', value=round_)])
+        assert all(r.successful for r in result)
+        return agent.agent.workers[0].snapshot
+
+    first = evaluate(0)
+    assert first is not None
+    assert evaluate(0) is first                 # the round's next episode: its snapshot
+    assert evaluate(1) is not first             # the next round, straight after: a new one
+    bad = agent.set_parameters([Parameter('eval_round', value='x')])[0]
+    assert not bad.successful and agent.agent.workers[0].snapshot is not first

@@ -160,9 +160,74 @@ def test_trainer_parameters_are_fixed_once_started_except_the_stall_timeout(ros)
     assert trainer.p['stall_timeout_s'] == 3.0
 
 
-def test_trainer_node_refuses_several_workers(ros):
+def test_trainer_node_refuses_a_bag_with_several_workers(ros):
     from curla_trainer.errors import ConfigError
     from curla_trainer.ros.trainer_node import TrainerNode
 
-    with pytest.raises(ConfigError, match='the trainer node runs one worker for now'):
-        TrainerNode(context=ros.context, parameter_overrides=[Parameter('workers', value=2)])
+    with pytest.raises(ConfigError, match='bags with several workers are not yet supported'):
+        TrainerNode(context=ros.context, parameter_overrides=[
+            Parameter('workers', value=2), Parameter('bag_dir', value='/tmp/nowhere')])
+
+
+def test_two_workers_each_run_their_own_sim_and_share_the_curriculum(ros, tmp_path):
+    from curla_sim.ros.sim_node import SimNode
+    from curla_trainer.metrics import read_records
+    from curla_trainer.ros.trainer_node import Phase, TrainerNode
+
+    # Two sims under /w0 and /w1 and a stand-in agent for both: full throttle.
+    for k in (0, 1):
+        ros.add(SimNode(context=ros.context, namespace=topics.worker_namespace(k, 2)))
+    agent = ros.node('curla_agent')
+    for name, value in (('mode', 'train'), ('eval_action', ''), ('eval_round', -1)):
+        agent.declare_parameter(name, value)
+    rewards, modes, saves = {0: [], 1: []}, [], []
+    agent.create_service(Trigger, topics.AGENT_SAVE,
+                         lambda req, res: (saves.append(1), setattr(res, 'success', True))
+                         and res)
+    for k in (0, 1):
+        ns = topics.worker_namespace(k, 2)
+        control = agent.create_publisher(JointState, topics.scoped(topics.CONTROL, ns),
+                                         LOCKSTEP_QOS)
+
+        def on_reward(msg, k=k, control=control):
+            rewards[k].append(values_of(msg))
+            if k == 0:
+                modes.append((agent.get_parameter('mode').value,
+                              agent.get_parameter('eval_round').value))
+            if values_of(msg)['done'] < 0.5:
+                control.publish(control_msg(msg.header.stamp, (0.0, 1.0)))
+
+        agent.create_subscription(JointState, topics.scoped(topics.REWARD, ns), on_reward,
+                                  LOCKSTEP_QOS)
+        agent.create_subscription(Image, topics.scoped(topics.IMAGE, ns), lambda _: None,
+                                  LOCKSTEP_QOS)
+        agent.create_publisher(Image, topics.scoped(topics.LATENT, ns), LOCKSTEP_QOS)
+        agent.create_subscription(Image, topics.scoped(topics.LATENT, ns), lambda _: None,
+                                  LOCKSTEP_QOS)
+        agent.create_subscription(JointState, topics.scoped(topics.STATUS, ns),
+                                  lambda _: None, LOCKSTEP_QOS)
+    trainer = ros.add(TrainerNode(context=ros.context, parameter_overrides=[
+        Parameter('run_dir', value=str(tmp_path / 'run')), Parameter('workers', value=2),
+        Parameter('total_steps', value=100), Parameter('max_episode_steps', value=15),
+        Parameter('eval_every_steps', value=40), Parameter('checkpoint_every', value=1),
+    ]))
+    assert ros.spin_until(lambda: trainer.phase is Phase.FINISHED, timeout=60.0)
+    for _ in range(20):
+        ros.spin_once(timeout_sec=0.01)
+    ros.close()
+    records = read_records(tmp_path / 'run' / 'metrics.csv')
+    train = [r for r in records if not r.evaluation]
+    assert {r.worker for r in train} == {0, 1}
+    assert all(r.worker == 0 for r in records if r.evaluation) and len(records) > len(train)
+    assert sorted(r.episode for r in records) == list(range(len(records)))
+    assert sum(r.steps for r in train) == 100 and max(r.total_steps for r in records) == 100
+    # every reward went to its own worker, one done per episode of that worker
+    for k in (0, 1):
+        assert sum(v['done'] for v in rewards[k]) == sum(r.worker == k for r in records)
+    # worker 0 was switched to eval for its rounds, each round named
+    assert {m for m, _ in modes} == {'train', 'eval'}
+    assert all(r >= 0 for m, r in modes if m == 'eval')
+    assert len(saves) == len(records)  # checkpoint_every=1
+    state = json.loads((tmp_path / 'run' / 'trainer_state.json').read_text())
+    assert state['state']['episodes_done'] == len(records)
+    assert state['state']['train_steps'] == 100

@@ -93,6 +93,10 @@ class AgentNodeParams:
     hold_timeout_s: float = 10.0
     """With several workers: how long a worker held for the update waits for a silent one
     before the update runs without it (a dead or lost worker)."""
+    eval_round: int = -1
+    """With several workers: the evaluation round worker 0's EVAL belongs to (the trainer
+    sets it with `mode`); a new value takes a new snapshot of the policy, as a round
+    evaluates the policy of its start, also straight after another round."""
 
     def __post_init__(self):
         coerce_fields(self)
@@ -303,8 +307,12 @@ class AgentNode(Node):
     def _on_set_parameters(self, params) -> SetParametersResult:
         mode = None
         eval_action = self.get_parameter('eval_action').value
+        new_snapshot = False
         for param in params:
-            if param.name == 'mode':
+            if param.name == 'eval_round':  # an integer (rclpy checks the type)
+                new_snapshot = param.value != self.get_parameter('eval_round').value
+                mode = mode or self.agent.mode
+            elif param.name == 'mode':
                 try:
                     mode = parse_enum(AgentMode, param.value)
                 except CurlaAgentError as exc:
@@ -331,7 +339,8 @@ class AgentNode(Node):
                 for io in self.workers:
                     io.join.timeout_s = float(param.value)
         if mode is not None:
-            self._publish(self.agent.set_mode(mode, eval_action=eval_action))
+            self._publish(self.agent.set_mode(mode, eval_action=eval_action,
+                                              new_snapshot=new_snapshot))
             self.get_logger().info(f'mode -> {mode.value}'
                                    + (f' ({self.agent.eval_action})'
                                       if mode is AgentMode.EVAL else ''))

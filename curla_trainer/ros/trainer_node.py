@@ -28,12 +28,19 @@ watchdog tick; the episode under way goes on (the bag misses its end), and the n
 waits for the new recorder: until each recorded topic has a reader it did not have when
 the restart was listed (the dead recorder's readers linger in the graph for ~20 s, so
 counting readers would not do), at most `recorder_wait_s`.
+
+Workers (`workers` > 1): one episode loop per worker, each on that worker's topics, reset
+service and sim (under /w<k>, `topics.worker_namespace`), with its own phase, status
+sequence and watchdog, and one TrainerCore serving all of them in WorkerLoop's order
+(`trainer_workers` has the rules: begin at the plan, evaluation on worker 0, idle workers
+wait for another's episode end). A checkpoint saves the trainer state of the moment it was
+due while the other workers go on. Bags with several workers are refused for now.
 """
 
+import functools
 import json
 import time
 from dataclasses import dataclass
-from enum import Enum
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -56,12 +63,22 @@ from curla_sim.ros.common import (
     seconds_problem,
 )
 from curla_sim.ros.convert import reward_msg
-from curla_sim.ros.drops import DropCounter, Rejected, StatusSequence, status_values, warn_drop
+from curla_sim.ros.drops import DropCounter, Rejected, status_values, warn_drop
 from curla_sim.ros.params import declare_config
 from curla_sim.track import get_track
 from curla_trainer.episode import Termination
 from curla_trainer.errors import ConfigError
 from curla_trainer.launch import recorder_restarts
+from curla_trainer.ros.trainer_workers import (
+    Checkpoints,
+    Phase,
+    Slot,
+    Watch,
+    agent_parameters,
+    sim_parameters,
+    watch,
+    worker_names,
+)
 from curla_trainer.trainer import (
     SettleGate,
     TrainerCore,
@@ -99,18 +116,6 @@ RUNTIME_PARAMS = ('stall_timeout_s',)
 """Trainer parameters a set-parameters request may change; the others shape the run."""
 
 
-class Phase(Enum):
-    """Where the trainer is in its episode loop."""
-
-    CONFIGURING = 'configuring'
-    RESETTING = 'resetting'
-    RUNNING = 'running'
-    CHECKPOINTING = 'checkpointing'
-    AWAITING_RECORDER = 'awaiting recorder'
-    FINISHING = 'finishing'
-    FINISHED = 'finished'
-
-
 def new_reader_on_each(before: dict[str, frozenset], now: dict[str, frozenset]) -> bool:
     """Every topic of `before` has a reader (a GID) now that it did not have then."""
     return all(now.get(topic, frozenset()) - gids for topic, gids in before.items())
@@ -128,9 +133,11 @@ class TrainerNode(Node):
             if problem:
                 raise ConfigError(problem)
         config = trainer_config(p, switches_eval_action=True)  # sets the agent's eval_action
-        if config.workers != 1:
-            raise ConfigError(f'workers {config.workers}: the trainer node runs one worker '
-                              'for now; several run in-process (curla train --in-process)')
+        if config.workers > 1 and p['bag_dir']:
+            raise ConfigError(f'workers {config.workers} with the bag {p["bag_dir"]}: bags '
+                              'with several workers are not yet supported (the recorder '
+                              'follows the topics of one worker only); train without one '
+                              '(--no-bag)')
         length = get_track(p['track']).length
         run_dir = p['run_dir'] or None
         if p['resume']:
@@ -139,33 +146,45 @@ class TrainerNode(Node):
             self.core = TrainerCore(config, length, run_dir,
                                     curriculum=evaluation_schedule(p, length))
 
-        self._pub_reward = lean_publisher(self, JointState, topics.REWARD)
+        workers = self.core.workers
+        self.slots = [Slot(worker_names(k, workers, p['sim_node'])) for k in range(workers)]
+        self._pub_rewards = []
+        self._resets = []
+        self._sim_params = []
+        for k, slot in enumerate(self.slots):
+            self._pub_rewards.append(lean_publisher(self, JointState, slot.names.reward))
+            lean_subscription(self, JointState, slot.names.status,
+                              functools.partial(self._on_status, k))
+            self._resets.append(self.create_client(Trigger, slot.names.reset))
+            self._sim_params.append(AsyncParameterClient(self, slot.names.sim_node))
         self._pub_episode = self.create_publisher(String, topics.EPISODE, LATCHED_QOS)
-        lean_subscription(self, JointState, topics.STATUS, self._on_status)
-        self._reset = self.create_client(Trigger, topics.SIM_RESET)
         self._save = self.create_client(Trigger, topics.AGENT_SAVE)
-        self._sim_params = AsyncParameterClient(self, p['sim_node'])
         self._agent_params = AsyncParameterClient(self, p['agent_node'])
+        self._checkpoints = Checkpoints()
 
-        self.phase = Phase.CONFIGURING
-        self._phase_since = time.monotonic()
-        self._last_status = time.monotonic()
-        self._episode_id: int | None = None
+        self._run_phase: Phase | None = None
+        """FINISHING or FINISHED once the run ends; None while the workers run."""
+        self._run_since = time.monotonic()
         self.drops = DropCounter()
-        self.sequence = StatusSequence()
-        self._pending = 0
-        self._steps = 0
-        self._ep_wall = time.monotonic()
         self._start_gate = SettleGate(self.p['settle_s'])
         self._lockstep_since: float | None = None
         self._recorder_waived = False
-        self._plan = None
         self._recorder_restarts = 0
         self._recorder_restarts = self._count_recorder_restarts()
         self._old_readers: dict[str, frozenset] | None = None
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.2, self._watchdog, clock=steady)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    @property
+    def phase(self) -> Phase:
+        """The run's phase once it ends (FINISHING, FINISHED), else worker 0's."""
+        return self._run_phase or self.slots[0].phase
+
+    @property
+    def sequence(self):
+        """Worker 0's StatusSequence (the only one with one worker)."""
+        return self.slots[0].sequence
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         for param in params:
@@ -182,153 +201,189 @@ class TrainerNode(Node):
                 self.p[param.name] = float(param.value)
         return SetParametersResult(successful=True)
 
+    def _who(self, k: int) -> str:
+        """A log line's worker prefix: none with one worker."""
+        return f'worker {k}: ' if self.core.workers > 1 else ''
+
     # --- episode loop ----------------------------------------------------------------
-    def _set_phase(self, phase: Phase) -> None:
-        self.phase = phase
-        self._phase_since = time.monotonic()
+    def _start_next(self, k: int) -> None:
+        """Worker k is between episodes: start its next one, then any idle worker's."""
+        self._start(k)
+        self._start_idle()
 
-    def _start_next(self) -> None:
-        self.sequence.end()
-        plan = self.core.next_plan()
-        if plan is None:
+    def _start_idle(self) -> None:
+        """Start the idle workers' plans, if they have one now; end a run where none has."""
+        for k, slot in enumerate(self.slots):
+            if slot.phase is Phase.IDLE:
+                self._start(k)
+        if all(slot.phase is Phase.IDLE for slot in self.slots):
+            if not self.core.finished:
+                self.get_logger().warning('no worker has an episode and the curriculum is '
+                                          'not finished; ending the run')
             self._finish()
+
+    def _start(self, k: int) -> None:
+        """Begin worker k's next plan now (WorkerLoop's order), then configure it."""
+        slot = self.slots[k]
+        slot.sequence.end()
+        plan = self.core.next_plan(k)
+        if plan is None:
+            slot.set_phase(Phase.IDLE)
             return
-        self._plan = plan
+        self.core.begin(plan)  # before another worker asks: the curriculum numbers at begin
+        slot.plan = plan
         if self._old_readers is not None:
-            self._set_phase(Phase.AWAITING_RECORDER)
+            slot.set_phase(Phase.AWAITING_RECORDER)
             return
-        self._configure()
+        self._configure(k)
 
-    def _configure(self) -> None:
-        """Send the planned episode's parameters to the sim and the agent."""
-        plan = self._plan
-        self._set_phase(Phase.CONFIGURING)
-        sim = [Parameter('seed', value=int(plan.seed)), Parameter('traffic', value=plan.traffic),
-               Parameter('start_s', value=float(plan.start_s)),
-               Parameter('evaluation', value=bool(plan.evaluation))]
-        mode = [Parameter('mode', value='eval' if plan.evaluation else 'train'),
-                Parameter('eval_action', value=plan.eval_action or '')]
-        self._pending = 2
-        for client, params in ((self._sim_params, sim), (self._agent_params, mode)):
-            client.set_parameters(params).add_done_callback(self._on_configured)
+    def _configure(self, k: int) -> None:
+        """Send worker k's planned episode parameters to its sim and (worker 0) the agent."""
+        slot = self.slots[k]
+        slot.set_phase(Phase.CONFIGURING)
+        requests = [(self._sim_params[k], sim_parameters(slot.plan))]
+        agent = agent_parameters(slot.plan, self.core.workers,
+                                 self.core.curriculum.config.round_episodes)
+        if agent:
+            requests.append((self._agent_params, agent))
+        slot.pending = len(requests)
+        for client, params in requests:
+            client.set_parameters([Parameter(name, value=value) for name, value in params]
+                                  ).add_done_callback(functools.partial(self._on_configured, k))
 
-    def _on_configured(self, future) -> None:
+    def _on_configured(self, k: int, future) -> None:
         results = future.result()
         failed = [r.reason for r in (results.results if results else []) if not r.successful]
         if failed:
-            self.get_logger().error(f'a node refused the episode configuration: {failed}')
-        self._pending -= 1
-        if self._pending == 0 and self.phase is Phase.CONFIGURING:
-            self._begin_episode()
+            self.get_logger().error(f'{self._who(k)}a node refused the episode configuration: '
+                                    f'{failed}')
+        slot = self.slots[k]
+        slot.pending -= 1
+        if slot.pending == 0 and slot.phase is Phase.CONFIGURING:
+            self._request_reset(k)
 
-    def _begin_episode(self) -> None:
+    def _restart_episode(self, k: int) -> None:
         # No word to the recorder: it keeps a frame by the sim's status of the same stamp,
         # which carries the `evaluation` parameter set above (curla_trainer.bag.recording).
-        self.core.begin(self._plan)
-        self._request_reset()
+        self.core.begin(self.slots[k].plan)  # its steps forgotten: state 0 comes next
+        self._request_reset(k)
 
-    def _request_reset(self) -> None:
-        self._set_phase(Phase.RESETTING)
-        self._episode_id = None
-        self.sequence.await_reset()
-        self._reset.call_async(Trigger.Request()).add_done_callback(self._on_reset)
+    def _request_reset(self, k: int) -> None:
+        slot = self.slots[k]
+        slot.set_phase(Phase.RESETTING)
+        slot.episode_id = None
+        slot.sequence.await_reset()
+        self._resets[k].call_async(Trigger.Request()).add_done_callback(
+            functools.partial(self._on_reset, k))
 
-    def _on_reset(self, future) -> None:
+    def _on_reset(self, k: int, future) -> None:
         response = future.result()
         if response is None or not response.success:
             why = response.message if response else 'no response'
-            self.get_logger().error(f'sim reset failed: {why}; retrying')
+            self.get_logger().error(f'{self._who(k)}sim reset failed: {why}; retrying')
             return  # the watchdog retries
+        slot = self.slots[k]
         reply = json.loads(response.message)
-        self._episode_id = int(reply['episode'])
-        self._steps, self._ep_wall = 0, time.monotonic()
-        self._last_status = time.monotonic()
-        early, others = self.sequence.begin(self._episode_id, reply['stamp_ns'],
+        slot.episode_id = int(reply['episode'])
+        slot.steps, slot.wall = 0, time.monotonic()
+        slot.last_status = time.monotonic()
+        early, others = slot.sequence.begin(slot.episode_id, reply['stamp_ns'],
                                             reply.get('period_ns'))
         for _ in range(others):
             self.drops.drop('status early unmatched')
         if early is not None:
-            self._on_status(early)  # now admitted as the episode's step 0
+            self._on_status(k, early)  # now admitted as the episode's step 0
 
     def _drop(self, reason: str, detail: str) -> None:
         warn_drop(self.get_logger(), self.drops, reason, detail)
 
-    def _on_status(self, msg: JointState) -> None:
+    def _on_status(self, k: int, msg: JointState) -> None:
         try:
             values = status_values(msg)
         except Rejected as exc:
-            self._drop(f'status {exc.reason}', str(exc))
+            self._drop(f'status {exc.reason}', f'{self._who(k)}{exc}')
             return
+        slot = self.slots[k]
         episode, step = int(values['episode']), int(values['step'])
         stamp_ns = ns_from_stamp(msg.header.stamp)
-        if self.phase is Phase.RESETTING and self._episode_id is None:
+        if slot.phase is Phase.RESETTING and slot.episode_id is None:
             # before the reset reply: keep a step 0 until the reply says which is the sim's
-            problem = self.sequence.hold(episode, step, stamp_ns, msg)
+            problem = slot.sequence.hold(episode, step, stamp_ns, msg)
         else:
-            problem = self.sequence.admit(episode, step, stamp_ns)
+            problem = slot.sequence.admit(episode, step, stamp_ns)
             if problem is None:
-                self._answer(values, msg)
+                self._answer(k, values, msg)
                 return
         if problem is not None:
-            self._drop(f'status {problem}', f'episode {episode} step {step} stamp {stamp_ns} '
-                       f'ns; expected episode {self.sequence.episode} step '
-                       f'{self.sequence.next_step}')
+            self._drop(f'status {problem}', f'{self._who(k)}episode {episode} step {step} '
+                       f'stamp {stamp_ns} ns; expected episode {slot.sequence.episode} step '
+                       f'{slot.sequence.next_step}')
 
-    def _answer(self, values: dict[str, float], msg: JointState) -> None:
-        """Reward and done for the sim's next status (StatusSequence admitted it)."""
+    def _answer(self, k: int, values: dict[str, float], msg: JointState) -> None:
+        """Reward and done for worker k's next status (its StatusSequence admitted it)."""
+        slot = self.slots[k]
         episode, step = int(values['episode']), int(values['step'])
-        if self.phase is Phase.RESETTING:
-            self._set_phase(Phase.RUNNING)
-        self._last_status = time.monotonic()
-        decision = self.core.on_step(values, ns_from_stamp(msg.header.stamp))
-        self._steps += 1
-        self._pub_reward.publish(reward_msg(msg.header.stamp, decision.reward, decision.done,
-                                            decision.truncated, episode, step))
+        if slot.phase is Phase.RESETTING:
+            slot.set_phase(Phase.RUNNING)
+        slot.last_status = time.monotonic()
+        decision = self.core.on_step(values, ns_from_stamp(msg.header.stamp), worker=k)
+        slot.steps += 1
+        self._pub_rewards[k].publish(reward_msg(msg.header.stamp, decision.reward,
+                                                decision.done, decision.truncated, episode,
+                                                step))
         if decision.done:
-            self._end_episode(decision.record)
+            self._end_episode(k, decision.record)
 
-    def _end_episode(self, record) -> None:
-        sim_episode, self._episode_id = self._episode_id, None
-        self.sequence.end()
-        wall = max(time.monotonic() - self._ep_wall, 1e-9)
-        self.get_logger().info(progress_line(record, self.core.curriculum, record.steps + 1, wall))
+    def _end_episode(self, k: int, record) -> None:
+        slot = self.slots[k]
+        sim_episode, slot.episode_id = slot.episode_id, None
+        slot.sequence.end()
+        wall = max(time.monotonic() - slot.wall, 1e-9)
+        self.get_logger().info(progress_line(record, self.core.curriculum, record.steps + 1,
+                                             wall, self.core.workers))
         self._pub_episode.publish(String(data=self.core.summary(record, sim_episode)))
         if self.core.checkpoint_due and self.core.run_dir is not None:
-            self._set_phase(Phase.CHECKPOINTING)
-            self._save.call_async(Trigger.Request()).add_done_callback(self._on_saved)
+            # The state of now: the other workers go on while the agent saves.
+            token = self._checkpoints.due(self.core.state_text())
+            slot.set_phase(Phase.CHECKPOINTING)
+            self._save.call_async(Trigger.Request()).add_done_callback(
+                functools.partial(self._on_saved, k, token))
         else:
-            self._start_next()
+            self._start_next(k)
 
-    def _on_saved(self, future) -> None:
+    def _on_saved(self, k: int, token: int, future) -> None:
         response = future.result()
-        if response is not None and response.success:
-            self.core.save_state()
-        else:
+        success = response is not None and response.success
+        text = self._checkpoints.replied(token, success)
+        if text is not None:
+            self.core.save_state(text)
+        elif not success:
             self.get_logger().error('agent checkpoint failed; trainer state not advanced')
-        self._start_next()
+        self._start_next(k)
 
     def _finish(self) -> None:
         # The last reward and summary are still on their way to the recorder (another
         # process): end once every reliable reader has acknowledged them (_drain).
-        self._set_phase(Phase.FINISHING)
+        self._run_phase = Phase.FINISHING
+        self._run_since = time.monotonic()
 
     DRAIN_S = 2.0
     """At the end, wait at most this long for the readers to acknowledge the last messages."""
 
     def _drain(self) -> None:
-        if time.monotonic() - self._phase_since < self.DRAIN_S:
+        if time.monotonic() - self._run_since < self.DRAIN_S:
             now = Duration(seconds=0)
-            if not (self._pub_reward.wait_for_all_acked(now)
+            if not (all(pub.wait_for_all_acked(now) for pub in self._pub_rewards)
                     and self._pub_episode.wait_for_all_acked(now)):
                 return
         self.core.close()
-        self._set_phase(Phase.FINISHED)
+        self._run_phase = Phase.FINISHED
         self.get_logger().info('run finished')
 
     def _recorder_ready(self) -> bool:
         """The recorder's subscriptions are in the graph (it is the only reader of /odom)."""
         return (self._pub_episode.get_subscription_count() >= 1
-                and self._pub_reward.get_subscription_count() >= 2
+                and self._pub_rewards[0].get_subscription_count() >= 2
                 and self.count_subscribers(topics.ODOM) >= 1
                 and self.count_subscribers(topics.IMAGE) >= 2)
 
@@ -384,54 +439,75 @@ class TrainerNode(Node):
         else:
             return
         self._old_readers = None
-        self._configure()
+        for k, slot in enumerate(self.slots):
+            if slot.phase is Phase.AWAITING_RECORDER:
+                self._configure(k)
 
     # --- watchdog --------------------------------------------------------------------
+    def _lockstep_ready(self) -> bool:
+        """Services up, and every worker's lockstep topics have both ends."""
+        if not self._agent_params.services_are_ready():
+            return False
+        for k, slot in enumerate(self.slots):
+            n = slot.names
+            if not (self._resets[k].service_is_ready()
+                    and self._sim_params[k].services_are_ready()
+                    and self._pub_rewards[k].get_subscription_count() >= 1
+                    and self.count_subscribers(n.image) >= 1
+                    and self.count_publishers(n.latent) >= 1
+                    and self.count_subscribers(n.latent) >= 1
+                    and self.count_subscribers(n.status) >= 2
+                    and self.count_subscribers(n.control) >= 1
+                    and self.count_publishers(n.control) >= 1):
+                return False
+        return True
+
     def _watchdog(self) -> None:
-        if self.phase is Phase.FINISHING:
+        if self._run_phase is Phase.FINISHING:
             self._drain()
+            return
+        if self._run_phase is Phase.FINISHED:
             return
         now = time.monotonic()
         if self.p['bag_dir']:
             self._watch_recorder()
         if not self._start_gate.opened:
-            # Services up, and every lockstep topic has both ends: a step 0 published
-            # before the encoder or the agent listens would stall the first episode.
-            ready = (self._reset.service_is_ready() and self._sim_params.services_are_ready()
-                     and self._agent_params.services_are_ready()
-                     and self._pub_reward.get_subscription_count() >= 1
-                     and self.count_subscribers(topics.IMAGE) >= 1
-                     and self.count_publishers(topics.LATENT) >= 1
-                     and self.count_subscribers(topics.LATENT) >= 1
-                     and self.count_subscribers(topics.STATUS) >= 2
-                     and self.count_subscribers(topics.CONTROL) >= 1
-                     and self.count_publishers(topics.CONTROL) >= 1)
+            # A step 0 published before the encoder or the agent listens would stall the
+            # first episode.
+            ready = self._lockstep_ready()
             ready = self._recording_ready(ready, now) and ready
             if self._start_gate.update(ready, now):
-                self._start_next()
+                for k in range(len(self.slots)):
+                    self._start(k)
+                self._start_idle()
             return
-        waited = now - self._phase_since
-        if self.phase is Phase.AWAITING_RECORDER:
-            self._recorder_back(waited)
-        elif self.phase is Phase.RESETTING and waited > 3.0:
-            self.get_logger().warning('no first observation 3 s after reset; resetting again')
-            self._request_reset()
-        elif self.phase is Phase.RUNNING and self._steps == 1 and now - self._last_status > 2.0:
-            # Only step 0 came: a node missed it while its subscription was still matching.
-            # Nothing was learned from this episode yet, so starting it again is harmless.
-            self.get_logger().warning('no answer to step 0 within 2 s; restarting the episode')
-            self._begin_episode()
-        elif self.phase is Phase.RUNNING and now - self._last_status > self.p['stall_timeout_s']:
-            self.get_logger().warning(
-                f'lockstep stalled for {self.p["stall_timeout_s"]} s; aborting the episode')
-            record = self.core.abort(Termination.ABORTED)
-            if record is not None:
-                self._end_episode(record)
+        waiting = [s for s in self.slots if s.phase is Phase.AWAITING_RECORDER]
+        if waiting:
+            self._recorder_back(now - min(s.since for s in waiting))
+        for k, slot in enumerate(self.slots):
+            action = watch(slot, now, self.p['stall_timeout_s'])
+            if action is None:
+                continue
+            if action is Watch.ABORT:
+                self.get_logger().warning(
+                    f'{self._who(k)}lockstep stalled for {self.p["stall_timeout_s"]} s; '
+                    'aborting the episode')
             else:
-                self._start_next()
-        elif self.phase is Phase.CONFIGURING and waited > 10.0:
-            self.get_logger().warning('episode configuration unanswered for 10 s; retrying')
-            self._start_next()
+                self.get_logger().warning(self._who(k) + action.value)
+            if action is Watch.RESET_AGAIN:
+                self._request_reset(k)
+            elif action is Watch.RESTART:
+                self._restart_episode(k)
+            elif action is Watch.ABORT:
+                record = self.core.abort(Termination.ABORTED, worker=k)
+                if record is not None:
+                    self._end_episode(k, record)
+                else:
+                    self._start_next(k)
+            elif action is Watch.RECONFIGURE:
+                self._start_next(k)
+            if self._run_phase is not None:
+                return
 
     def destroy_node(self):
         """Log what was dropped; close the metrics files with the node."""

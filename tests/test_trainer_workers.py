@@ -1,0 +1,97 @@
+"""The trainer node's per-worker bookkeeping (curla_trainer.ros.trainer_workers), no ROS."""
+
+import pytest
+
+from curla_trainer.curriculum import Curriculum, CurriculumConfig
+from curla_trainer.ros.trainer_workers import (
+    Checkpoints,
+    Phase,
+    Slot,
+    Watch,
+    agent_parameters,
+    sim_parameters,
+    watch,
+    worker_names,
+)
+
+pytestmark = pytest.mark.unit
+
+
+def test_one_worker_keeps_todays_names_and_several_go_under_their_namespace():
+    one = worker_names(0, 1)
+    assert (one.namespace, one.status, one.reward, one.reset, one.sim_node) == (
+        '', '/vehicle/status', '/trainer/reward', '/sim/reset', 'curla_sim')
+    w1 = worker_names(1, 2)
+    assert (w1.namespace, w1.status, w1.reward, w1.reset, w1.image, w1.latent, w1.control,
+            w1.sim_node) == ('/w1', '/w1/vehicle/status', '/w1/trainer/reward', '/w1/sim/reset',
+                             '/w1/camera/image_raw', '/w1/vae/latent', '/w1/vehicle/control',
+                             '/w1/curla_sim')
+    assert worker_names(0, 2).sim_node == '/w0/curla_sim'
+    assert worker_names(1, 2, sim_node='/elsewhere/sim').sim_node == '/elsewhere/sim'
+    with pytest.raises(ValueError):
+        worker_names(2, 2)
+
+
+def _curriculum(eval_episodes=2):
+    cur = Curriculum.from_name('curla', CurriculumConfig(
+        train_episodes=4, switch_episode=2, eval_every=1, eval_episodes=eval_episodes),
+        track_length_m=1000.0)
+    return cur
+
+
+def test_the_agent_is_set_for_worker_0_only_and_told_each_new_round():
+    cur = _curriculum()
+    train0 = cur.next_episode(0)
+    assert agent_parameters(train0, 1, 2) == [('mode', 'train'), ('eval_action', '')]
+    assert agent_parameters(train0, 2, 2) == [('mode', 'train'), ('eval_action', '')]
+    cur.begin(train0)
+    train1 = cur.next_episode(1)
+    assert train1.worker == 1 and agent_parameters(train1, 2, 2) == []
+    cur.begin(train1)
+    cur.report(train0.episode, False, 0.0, 5, worker=0)
+    rounds = []
+    for _ in range(2):  # one round of two evaluation episodes on worker 0
+        plan = cur.next_episode(0)
+        assert plan.evaluation
+        params = dict(agent_parameters(plan, 2, cur.config.round_episodes))
+        assert params['mode'] == 'eval'
+        rounds.append(params['eval_round'])
+        cur.begin(plan)
+        cur.report(plan.episode, True, 0.0, 5, worker=0)
+    assert rounds == [0, 0]
+    # one worker: the messages of before (no eval_round; the agent has no snapshots then)
+    assert 'eval_round' not in dict(agent_parameters(plan, 1, cur.config.round_episodes))
+    assert sim_parameters(plan) == [('seed', plan.seed), ('traffic', plan.traffic),
+                                    ('start_s', plan.start_s), ('evaluation', True)]
+
+
+def test_the_watchdog_resets_restarts_aborts_and_reconfigures_a_quiet_worker():
+    slot = Slot(worker_names(0, 1))
+    slot.set_phase(Phase.RESETTING, now=100.0)
+    assert watch(slot, 102.9, 10.0) is None
+    assert watch(slot, 103.1, 10.0) is Watch.RESET_AGAIN
+    slot.set_phase(Phase.RUNNING, now=104.0)
+    slot.steps, slot.last_status = 1, 104.0
+    assert watch(slot, 105.9, 10.0) is None
+    assert watch(slot, 106.1, 10.0) is Watch.RESTART      # only step 0 was answered
+    slot.steps = 5
+    assert watch(slot, 113.9, 10.0) is None
+    assert watch(slot, 114.1, 10.0) is Watch.ABORT
+    slot.set_phase(Phase.CONFIGURING, now=200.0)
+    assert watch(slot, 209.0, 10.0) is None
+    assert watch(slot, 210.5, 10.0) is Watch.RECONFIGURE
+    for phase in (Phase.IDLE, Phase.CHECKPOINTING, Phase.AWAITING_RECORDER):
+        slot.set_phase(phase, now=0.0)
+        assert watch(slot, 1e6, 10.0) is None                # waits are not stalls
+
+
+def test_overlapping_checkpoints_never_write_an_older_state_after_a_newer_one():
+    log = Checkpoints()
+    a, b = log.due('state after 10'), log.due('state after 11')
+    assert log.in_flight == 2
+    assert log.replied(b, True) == 'state after 11'
+    assert log.replied(a, True) is None                  # came back late: older, not written
+    c = log.due('state after 12')
+    assert log.replied(c, False) is None                 # a failed save writes nothing
+    d = log.due('state after 13')
+    assert log.replied(d, True) == 'state after 13' and log.in_flight == 0
