@@ -18,6 +18,7 @@ import copy
 import shutil
 import subprocess
 import sys
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -104,10 +105,76 @@ def run_seed(args, seed: int) -> int:
     return 0
 
 
+GOAL_LAPS, GOAL_KMH, STABLE_LAPS = 3.0, 55.0, 2.0
+"""The empty-lap goal: the 3-lap cap at >= 55 km/h; stable: after the first 3-lap
+evaluation, no evaluation below 2 laps."""
+
+
+def seed_row(seed_dir: Path) -> dict:
+    """One seed's figures from its metrics.csv and eval_<block>.json files."""
+    import json
+
+    from curla_trainer.metrics import read_records
+
+    records = read_records(seed_dir / 'metrics.csv')
+    evals = [r for r in records if r.evaluation]
+    first_lap = next((r for r in evals if r.laps >= 1.0), None)
+    first_cap = next((i for i, r in enumerate(evals) if r.laps >= GOAL_LAPS - 1e-6), None)
+    after = evals[first_cap + 1:] if first_cap is not None else []
+    final = {}
+    for block in FINAL_BLOCKS:
+        path = seed_dir / f'eval_{block}.json'
+        if path.exists():
+            summary = json.loads(path.read_text())
+            final[block] = (summary['laps_mean'], summary['avg_speed_kmh_mean'],
+                            summary['collisions_per_km_mean'])
+    return {
+        'steps': records[-1].total_steps if records else 0,
+        'first_lap_steps': first_lap.total_steps if first_lap else None,
+        'first_lap_wall_s': first_lap.wall_time_s if first_lap else None,
+        'evals': [(r.total_steps, r.laps, r.avg_speed_kmh) for r in evals],
+        'stable': (first_cap is not None and all(r.laps >= STABLE_LAPS for r in after)),
+        'final': final,
+    }
+
+
+def _laps(laps: float) -> str:
+    return f'{round(laps, 2) + 0.0:.2f}'   # + 0.0: never -0.00
+
+
+def _final(block: str, figures: tuple | None) -> str:
+    if figures is None:
+        return '-'
+    laps, kmh, per_km = figures
+    text = f'{_laps(laps)} ({kmh:.0f})'
+    return f'{text} {per_km:.1f}/km' if block == 'traffic' else text
+
+
+def report(out: Path, arms: Sequence[str]) -> str:
+    """A markdown table of every seed of `arms` under `out` (docs/results/learning)."""
+    lines = ['| arm | seed | steps | first evaluation lap (steps) | evaluations: laps (km/h) at '
+             'k steps | stable | final: ' + ' / '.join(FINAL_BLOCKS) + ' laps (km/h), '
+             'traffic collisions/km |',
+             '|---|---|---|---|---|---|---|']
+    for arm in arms:
+        for seed_dir in sorted((out / arm).glob('seed*'), key=lambda p: int(p.name[4:])):
+            row = seed_row(seed_dir)
+            evals = ', '.join(f'{k / 1000:.0f}k {_laps(laps)} ({kmh:.0f})'
+                              for k, laps, kmh in row['evals'])
+            final = ' / '.join(_final(block, row['final'].get(block)) for block in FINAL_BLOCKS)
+            first = row['first_lap_steps']
+            lines.append(f'| {arm} | {seed_dir.name[4:]} | {row["steps"]:,} | '
+                         f'{"never" if first is None else f"{first:,}"} | {evals} | '
+                         f'{"yes" if row["stable"] else "no"} | {final} |')
+    return '\n'.join(lines) + '\n'
+
+
 def main(argv=None) -> int:
-    """Run the seeds of one arm, `--jobs` at a time."""
+    """Run the seeds of one arm, `--jobs` at a time (or, with --report, tabulate arms)."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    parser.add_argument('--arm', required=True)
+    parser.add_argument('--arm', help='the arm to run')
+    parser.add_argument('--report', nargs='+', metavar='ARM',
+                        help="print the markdown table of these arms' seeds under --out")
     parser.add_argument('--arms', default=str(ARMS_FILE), help='arms file')
     parser.add_argument('--seeds', type=int, nargs='+', default=[0, 1])
     parser.add_argument('--agent', default='curla', choices=('curla', 'onefold', 'sca'))
@@ -120,6 +187,11 @@ def main(argv=None) -> int:
     parser.add_argument('--runs-dir', default=str(ROOT / 'runs' / 'screens'))
     parser.add_argument('--out', default=str(ROOT / 'docs' / 'results' / 'learning'))
     args = parser.parse_args(argv)
+    if args.report:
+        print(report(Path(args.out), args.report), end='')
+        return 0
+    if not args.arm:
+        parser.error('give --arm (to run) or --report ARM...')
     arm_params(args.arm, Path(args.arms))  # an unknown arm fails before anything starts
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         codes = list(pool.map(lambda seed: run_seed(args, seed), args.seeds))

@@ -1,0 +1,44 @@
+"""bench/screen.py --report: the learning goals read off a screen's files."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+from curla_trainer.metrics import MetricsWriter
+from tests.test_metrics import make_record
+
+pytestmark = pytest.mark.unit
+
+_spec = importlib.util.spec_from_file_location(
+    'screen', Path(__file__).resolve().parents[1] / 'bench' / 'screen.py')
+screen = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(screen)
+
+
+def write_seed(seed_dir: Path, eval_laps: list[float], final_empty: float | None = None):
+    with MetricsWriter(seed_dir / 'metrics.csv') as writer:
+        for i, laps in enumerate(eval_laps):
+            writer.write(make_record(2 * i, evaluation=False, laps=0.1, total_steps=1000 * i))
+            writer.write(make_record(2 * i + 1, evaluation=True, laps=laps, avg_speed_kmh=50.0,
+                                     total_steps=1000 * i + 500, wall_time_s=10.0 * i))
+    if final_empty is not None:
+        (seed_dir / 'eval_empty.json').write_text(json.dumps(
+            {'laps_mean': final_empty, 'avg_speed_kmh_mean': 56.0,
+             'collisions_per_km_mean': 0.0}))
+
+
+def test_first_lap_and_stability_follow_the_evaluations(tmp_path):
+    write_seed(tmp_path / 'a' / 'seed0', [0.3, 1.2, 3.0, 2.5, 3.0], final_empty=3.0)
+    write_seed(tmp_path / 'a' / 'seed1', [0.3, 3.0, 1.9, 3.0])
+    write_seed(tmp_path / 'a' / 'seed2', [0.3, 0.4])
+    rows = {k: screen.seed_row(tmp_path / 'a' / f'seed{k}') for k in range(3)}
+    assert rows[0]['first_lap_steps'] == 1500 and rows[0]['stable']
+    assert rows[0]['final'] == {'empty': (3.0, 56.0, 0.0)}
+    assert rows[1]['first_lap_steps'] == 1500 and not rows[1]['stable']  # 1.9 after a cap
+    assert rows[2]['first_lap_steps'] is None and not rows[2]['stable']   # never capped
+    table = screen.report(tmp_path, ['a']).splitlines()
+    assert len(table) == 2 + 3
+    assert table[2].startswith('| a | 0 | 4,500 | 1,500 |') and '| yes |' in table[2]
+    assert '3.00 (56) / - /' in table[2] and '| never |' in table[4]
