@@ -19,3 +19,8 @@ sb3bound:
   # sb3param with the bound loss: a linear mean that leaves the box is pulled back, where
   # sb3param and sb3norm parked for good with the throttle mean below 0.
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1}
+sb3boundclip:
+  # sb3bound with SB3's gradient clipping (max_grad_norm 0.5): sb3bound seed 0 parked at
+  # 106k and fell to 0.27 laps at 135k after 3-lap evaluations; clipped steps may hold it.
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5}
