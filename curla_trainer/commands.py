@@ -62,8 +62,9 @@ def _register_train(subparsers) -> None:
                         help='run the same cores in this process, without ROS or a bag '
                              '(faster; the same episodes as the graph)')
     parser.add_argument('--workers', type=int, metavar='N',
-                        help='rollout workers: N sims stepped round-robin, feeding one learner '
-                             "(SB3's n_envs; default 1); more than one needs --in-process")
+                        help="rollout workers: N sims feeding one learner (SB3's n_envs; "
+                             'default 1): over the graph a sim and an encoder each (more than '
+                             'one needs --no-bag), in-process stepped round-robin')
     parser.add_argument('--resume', metavar='RUN_DIR', help='continue runs/NAME where it stopped')
     parser.add_argument('--params', metavar='YAML', help='params file (default: the shipped one)')
     parser.add_argument('--no-bag', action='store_true', help='do not record a bag')
@@ -92,10 +93,6 @@ def _train(args) -> int:
     }
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f'--workers must be >= 1, got {args.workers}')
-    if args.workers is not None and args.workers > 1 and not args.in_process:
-        raise ConfigError(f'--workers {args.workers}: several workers run in-process only '
-                          'for now (the ROS graph version is not there yet); add '
-                          '--in-process, or train with one worker')
     if args.resume and any(v is not None for k, v in overrides.items()
                            if k not in ('train_episodes', 'total_steps', 'eval_every',
                                         'eval_every_steps')):
@@ -127,6 +124,10 @@ def _train(args) -> int:
         bag_dir = None
     params = launch.resolve(base, preset, overrides, run_dir, bag_dir, bool(args.resume))
     trainer = params['curla_trainer']['ros__parameters']
+    if bag_dir and trainer.get('workers', 1) > 1:
+        raise ConfigError(f'--workers {trainer["workers"]} with a bag: bags with several '
+                          'workers are not yet supported (the recorder follows one worker); '
+                          'add --no-bag, or --in-process')
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / 'config.json').write_text(json.dumps({
         'agent': trainer['agent'], 'run': name, 'preset': preset,

@@ -9,6 +9,13 @@ The four lockstep nodes always run; a run with a bag also runs the recorder node
 process of its own. A recorder that dies does not stop the run: it is started again on
 its own (a new file of the same bag), at most `max_restarts` times, and after that the run
 goes on without recording; each is logged and listed in runs/NAME/restarts.json.
+
+Workers (the trainer's `workers` > 1): every worker runs a sim and an encoder of its own,
+worker k's under the namespace /w<k> (`topics.worker_namespace`; their topics and the
+sim's reset service go there), one agent acts for all of them and one trainer runs the
+curriculum. A params file's `curla_sim` key does not reach a node named /w1/curla_sim, so
+the file the nodes read also has each worker's sections under its namespaced keys
+(`graph_params`). Their processes and logs are named curla_sim.w1 and so on.
 """
 
 import contextlib
@@ -45,6 +52,9 @@ RECORDING_PARAMS = ('camera_every_train', 'camera_every_eval', 'record_chase',
 section (before the recorder was a node of its own); `resolve` moves them to it."""
 
 
+WORKER_NODES = ('curla_sim', 'curla_encoder')
+"""The nodes every rollout worker runs one of (under its namespace with several workers)."""
+
 # Nodes that get a CPU of their own when there are enough, most critical first. Only one
 # node computes at a time in lockstep, but the others' message handling (status, reward,
 # the sim's other topics) runs while the encoder encodes; on two cores the kernel used to
@@ -54,27 +64,90 @@ section (before the recorder was a node of its own); `resolve` moves them to it.
 DEDICATED_CPU_ORDER = ('curla_encoder', 'curla_sim', 'curla_agent')
 
 
-def cpu_plan(names: Sequence[str], cpus: Sequence[int] | None = None) -> dict[str, set[int]]:
-    """CPU affinity per node: dedicated CPUs in DEDICATED_CPU_ORDER, the rest shared.
+def process_label(node: str, namespace: str = '') -> str:
+    """The name of a node's process and log: the node's, and its worker's ('curla_sim.w1')."""
+    return f'{node}.{namespace.strip("/")}' if namespace.strip('/') else node
 
-    At least one CPU stays shared by the nodes without their own, so with 2 CPUs the
-    encoder gets one and the other three share the other. With 1 CPU nothing is pinned
-    (an empty plan).
+
+def process_node(label: str) -> tuple[str, str]:
+    """(node name, namespace) of a process label: ('curla_sim', '/w1'), ('curla_agent', '')."""
+    node, _, worker = label.partition('.')
+    return node, f'/{worker}' if worker else ''
+
+
+def cpu_plan(names: Sequence[str], cpus: Sequence[int] | None = None) -> dict[str, set[int]]:
+    """CPU affinity per process: dedicated CPUs in DEDICATED_CPU_ORDER, the rest shared.
+
+    `names` are process labels (`process_label`: 'curla_sim', or 'curla_sim.w1' with
+    several workers). The CPUs are handed out tier by tier, a tier being every process of
+    one node of DEDICATED_CPU_ORDER (with N workers the N encoders, then the N sims, then
+    the one agent), each tier whole or not at all, and the first tier that does not fit
+    ends it: the workers stay alike, and no later node gets a CPU of its own while the
+    earlier ones share. At least one CPU stays shared by the processes without their own.
+    So with one worker and 2 CPUs the encoder gets one and the other three share the
+    other; with 2 workers, 3 CPUs give each encoder one, 5 each sim too, 6 the agent too;
+    with 2 workers and 2 CPUs no tier fits and everything shares (an empty plan, as
+    with 1 CPU).
     """
     cpus = sorted(os.sched_getaffinity(0) if cpus is None else cpus)
     if len(cpus) < 2:
         return {}
-    dedicated = [n for n in DEDICATED_CPU_ORDER if n in names][:len(cpus) - 1]
+    dedicated = []
+    for node in DEDICATED_CPU_ORDER:
+        tier = [name for name in names if process_node(name)[0] == node]
+        if len(dedicated) + len(tier) > len(cpus) - 1:
+            break
+        dedicated += tier
+    if not dedicated:
+        return {}
     plan = {name: {cpus[-1 - i]} for i, name in enumerate(dedicated)}
     shared = set(cpus[:len(cpus) - len(dedicated)])
     plan.update({name: shared for name in names if name not in plan})
     return plan
 
 
+def run_workers(params: dict) -> int:
+    """The run's rollout workers (the trainer's `workers`, 1 when unset)."""
+    return int(params.get('curla_trainer', {}).get('ros__parameters', {}).get('workers', 1))
+
+
 def graph_processes(params: dict) -> list[tuple[str, str]]:
-    """(node, module) of every process of a run: the recorder (with a bag), then NODES."""
+    """(process label, module) of every process of a run: the recorder (with a bag), NODES.
+
+    With several workers every worker's sim and encoder, worker by worker, labelled with
+    their worker (`process_label`), then the agent and the trainer.
+    """
+    from curla_sim.ros.topics import worker_namespace
+
     recorder = params.get(RECORDER[0], {}).get('ros__parameters', {})
-    return ([RECORDER] if recorder.get('bag_dir') else []) + list(NODES)
+    processes = [RECORDER] if recorder.get('bag_dir') else []
+    workers = run_workers(params)
+    if workers == 1:
+        return processes + list(NODES)
+    for k in range(workers):
+        processes += [(process_label(node, worker_namespace(k, workers)), module)
+                      for node, module in NODES if node in WORKER_NODES]
+    return processes + [(node, module) for node, module in NODES if node not in WORKER_NODES]
+
+
+def graph_params(params: dict) -> dict:
+    """`params` as the nodes read them: with several workers, namespaced sections too.
+
+    Each worker's sim and encoder get the `curla_sim` and `curla_encoder` sections under
+    their fully qualified names (/w1/curla_sim), which is what a params file must use
+    for a node in a namespace; namespaced keys already there (a resumed run's) are redone.
+    """
+    from curla_sim.ros.topics import worker_namespace
+
+    params = {key: value for key, value in copy.deepcopy(params).items()
+              if not key.startswith('/')}
+    workers = run_workers(params)
+    if workers > 1:
+        for k in range(workers):
+            for node in WORKER_NODES:
+                params[f'{worker_namespace(k, workers)}/{node}'] = copy.deepcopy(
+                    params.get(node, {'ros__parameters': {}}))
+    return params
 
 
 def set_bag(params: dict, bag_dir, continue_bag: bool = False) -> None:
@@ -144,6 +217,9 @@ def resolve(base: dict, preset: str | None, overrides: dict, run_dir: Path,
     # params file sets the agent's own; a seed given on the command line always does.
     if overrides.get('seed') is not None or 'seed' not in agent:
         agent['seed'] = int(trainer['seed'])
+    # The agent acts for the trainer's workers (one: its own default, the file unchanged).
+    if int(trainer.get('workers', 1)) > 1 or 'workers' in agent:
+        agent['workers'] = int(trainer.get('workers', 1))
     return params
 
 
@@ -167,11 +243,15 @@ def write_params(params: dict, run_dir: Path) -> Path:
     return path
 
 
-def node_argv(module: str, node: str, params_file: Path) -> list[str]:
-    """Argv of one node: this venv's python, its module, the params file, its name."""
+def node_argv(module: str, node: str, params_file: Path, namespace: str = '') -> list[str]:
+    """Argv of one node: this venv's python, its module, the params file, its name.
+
+    With a `namespace` (a worker's, '/w1') the node is started in it.
+    """
     from curla_sim.ros.common import python_module_command
 
-    return python_module_command(module, params_file=params_file) + ['-r', f'__node:={node}']
+    argv = python_module_command(module, params_file=params_file) + ['-r', f'__node:={node}']
+    return argv + (['-r', f'__ns:={namespace}'] if namespace else [])
 
 
 def progress_filter(line: str) -> bool:
@@ -394,18 +474,20 @@ def _run_once(params: dict, run_dir: Path, domain: str, poll: float, echo,
     run_dir.mkdir(parents=True, exist_ok=True)
     logs = run_dir / 'logs'
     logs.mkdir(exist_ok=True)
-    params_file = write_params(params, run_dir)
+    params_file = write_params(graph_params(params), run_dir)
     env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': os.environ.get(
         'ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST'), 'PYTHONUNBUFFERED': '1',
         'ROS_DOMAIN_ID': domain}
     processes = graph_processes(params)
     plan = cpu_plan([node for node, _ in processes]) if pin else {}
 
-    def start(node: str, module: str, **overrides) -> NodeProcess:
-        argv = node_argv(module, node, params_file) + [
+    def start(label: str, module: str, **overrides) -> NodeProcess:
+        node, namespace = process_node(label)
+        argv = node_argv(module, node, params_file, namespace) + [
             arg for name, value in overrides.items() for arg in ('-p', f'{name}:={value}')]
-        return NodeProcess(node, argv, str(logs / f'{node}.log'), env,
-                           echo=echo if node == 'curla_trainer' else None, cpus=plan.get(node))
+        return NodeProcess(label, argv, str(logs / f'{label}.log'), env,
+                           echo=echo if label == 'curla_trainer' else None,
+                           cpus=plan.get(label))
 
     procs = []
     try:

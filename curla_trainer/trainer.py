@@ -130,8 +130,8 @@ class TrainerParams:
     eval_actions: tuple[str, ...] = _CUR.eval_actions
     """Evaluation actions, one pass each per round: expected and/or mean."""
     workers: int = 1
-    """Rollout workers: simulator loops feeding one learner (SB3's n_envs); more than one
-    runs in-process only for now."""
+    """Rollout workers: simulator loops feeding one learner (SB3's n_envs); over the graph
+    each has a sim and an encoder of its own, under /w<k>."""
 
     def __post_init__(self):
         coerce_fields(self)

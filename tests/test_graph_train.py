@@ -118,3 +118,29 @@ def test_train_runs_the_curriculum_over_the_graph_and_its_bag_matches(params_fil
     records = read_records(run / 'metrics.csv')
     assert [(r.episode, r.evaluation, r.train_episode, r.stage) for r in records][4:] == [
         (4, False, 3, 2), (5, True, 4, 2)]
+
+
+def test_train_with_two_workers_runs_a_sim_and_an_encoder_each_and_trains_the_budget(
+        params_file, tmp_path):
+    out = _curla('train', '--run', 'w', '--workers', '2', '--no-bag', '--params',
+                 str(params_file), '--runs-dir', 'runs', '--total-steps', '400',
+                 '--max-episode-steps', '40', '--eval-every-steps', '200', cwd=tmp_path)
+    assert out.returncode == 0, out.stdout + out.stderr
+    run = tmp_path / 'runs' / 'w'
+    from curla_trainer.metrics import read_records
+
+    records = read_records(run / 'metrics.csv')
+    train = [r for r in records if not r.evaluation]
+    assert {r.worker for r in train} == {0, 1}
+    assert sorted(r.episode for r in records) == list(range(len(records)))  # no gaps
+    assert sum(r.steps for r in train) == 400 and max(r.total_steps for r in records) == 400
+    assert all(r.termination.value != 'aborted' for r in records)
+    # the rounds (at 200 and 400 training steps) ran on worker 0
+    evals = [r for r in records if r.evaluation]
+    assert [r.total_steps >= 200 for r in evals] == [True, True]
+    assert all(r.worker == 0 for r in evals)
+    state = json.loads((run / 'trainer_state.json').read_text())['state']
+    assert state['train_steps'] == 400 and state['episodes_done'] == len(records)
+    logs = {p.name for p in (run / 'logs').iterdir()}
+    assert {'curla_sim.w0.log', 'curla_sim.w1.log', 'curla_encoder.w0.log',
+            'curla_encoder.w1.log', 'curla_agent.log', 'curla_trainer.log'} <= logs

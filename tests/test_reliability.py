@@ -71,6 +71,50 @@ def test_the_recorder_runs_only_with_a_bag_and_takes_the_trainers_recording_keys
 
 
 @pytest.mark.unit
+def test_workers_get_a_sim_and_an_encoder_each_under_their_namespace(tmp_path):
+    base = launch.load_yaml(launch.DEFAULT_PARAMS)
+    params = launch.resolve(base, None, {'workers': 2}, tmp_path / 'run', None, False)
+    assert params['curla_agent']['ros__parameters']['workers'] == 2
+    one = launch.resolve(base, None, {}, tmp_path / 'run', None, False)
+    assert 'workers' not in one['curla_agent']['ros__parameters']   # one: the file as before
+    assert launch.graph_params(one) == one
+    assert launch.process_node('curla_sim.w1') == ('curla_sim', '/w1')
+    assert launch.process_node('curla_agent') == ('curla_agent', '')
+    argv = launch.node_argv('curla_sim.ros.sim_node', 'curla_sim', tmp_path / 'p.yaml', '/w1')
+    assert argv[-4:] == ['-r', '__node:=curla_sim', '-r', '__ns:=/w1']
+    nodes = launch.graph_params(params)
+    assert nodes['/w1/curla_sim'] == nodes['/w0/curla_sim'] == params['curla_sim']
+    assert nodes['/w1/curla_encoder'] == params['curla_encoder']
+    # a resumed run's file has them already: they are redone from the plain sections
+    nodes['curla_sim']['ros__parameters']['substeps'] = 7
+    again = launch.graph_params(nodes)
+    assert again['/w1/curla_sim']['ros__parameters']['substeps'] == 7
+
+
+@pytest.mark.node
+def test_a_namespaced_node_reads_its_section_of_the_params_file(tmp_path):
+    import rclpy
+    import yaml
+
+    params = launch.resolve(launch.load_yaml(launch.DEFAULT_PARAMS), None, {'workers': 2},
+                            tmp_path / 'run', None, False)
+    params['curla_sim']['ros__parameters']['substeps'] = 3
+    path = launch.write_params(launch.graph_params(params), tmp_path)
+    assert '/w1/curla_sim' in yaml.safe_load(path.read_text())
+    context = rclpy.Context()
+    rclpy.init(context=context, args=['--ros-args', '--params-file', str(path),
+                                      '-r', '__ns:=/w1'])
+    try:
+        node = rclpy.create_node('curla_sim', context=context,
+                                 automatically_declare_parameters_from_overrides=True)
+        assert node.get_fully_qualified_name() == '/w1/curla_sim'
+        assert node.get_parameter('substeps').value == 3
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.unit
 def test_a_new_bag_in_a_used_directory_is_refused_before_anything_starts(tmp_path):
     params = launch.resolve(launch.load_yaml(launch.DEFAULT_PARAMS), None, {},
                             tmp_path / 'run', tmp_path / 'bag', False)

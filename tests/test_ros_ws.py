@@ -75,6 +75,27 @@ def test_cpu_plan_dedicates_in_order_and_keeps_one_cpu_shared():
     assert cpu_plan(names, cpus=[0]) == {}          # one CPU: nothing to separate
 
 
+def test_cpu_plan_for_workers_dedicates_whole_tiers_or_lets_everything_share():
+    from curla_trainer.launch import cpu_plan, graph_processes, load_yaml, resolve
+
+    params = resolve(load_yaml(DEFAULT_PARAMS), None, {'workers': 2}, Path('/tmp/run'),
+                     None, False)
+    names = [label for label, _ in graph_processes(params)]
+    assert names == ['curla_sim.w0', 'curla_encoder.w0', 'curla_sim.w1', 'curla_encoder.w1',
+                     'curla_agent', 'curla_trainer']
+    assert cpu_plan(names, cpus=[0, 1]) == {}            # 2 encoders, 1 CPU to give: share
+    three = cpu_plan(names, cpus=[0, 1, 2])
+    assert three['curla_encoder.w0'] == {2} and three['curla_encoder.w1'] == {1}
+    assert all(three[n] == {0} for n in names if 'encoder' not in n)
+    four = cpu_plan(names, cpus=range(4))                # the sims do not fit: they share
+    assert four['curla_sim.w0'] == four['curla_sim.w1'] == four['curla_agent'] == {0, 1}
+    five = cpu_plan(names, cpus=range(5))
+    assert five['curla_sim.w0'] | five['curla_sim.w1'] == {1, 2}
+    assert five['curla_agent'] == five['curla_trainer'] == {0}  # the agent would leave none
+    six = cpu_plan(names, cpus=range(6))
+    assert six['curla_agent'] == {1} and six['curla_trainer'] == {0}
+
+
 def test_node_process_applies_its_cpus():
     import os
     import sys

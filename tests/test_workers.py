@@ -687,10 +687,10 @@ def test_two_workers_in_process_train_exactly_the_budget(tmp_path):
 
 @pytest.mark.unit
 @pytest.mark.parametrize('argv, message', [
-    (['--workers', '2'], 'run in-process only for now (the ROS graph version is not there'),
+    (['--workers', '2'], 'bags with several workers are not yet supported'),
     (['--workers', '0', '--in-process'], '--workers must be >= 1'),
 ])
-def test_curla_train_refuses_several_workers_over_the_graph(tmp_path, capsys, argv, message):
+def test_curla_train_refuses_several_workers_with_a_bag(tmp_path, capsys, argv, message):
     from curla_trainer.cli import main
 
     code = main(['train', '--run', 'x', '--runs-dir', str(tmp_path)] + argv)
