@@ -372,6 +372,16 @@ class OnlineAgent:
                 released.append((k, self._act(wk, k, obs)))
         return metrics, tuple(released)
 
+    def waiting_for(self) -> list[int]:
+        """The training workers the update waits for: not held, their stream not full."""
+        return [k for k, wk in enumerate(self.workers) if wk.mode is AgentMode.TRAIN
+                and wk.held is None and not self.learner.stream_full(k)]
+
+    @property
+    def holds(self) -> bool:
+        """Some worker is held for the update."""
+        return any(wk.held is not None for wk in self.workers)
+
     def release_stalled(self, timeout_s: float, now: float | None = None) -> StepOutcome:
         """Update without the workers that keep the others held for over `timeout_s`.
 
@@ -385,9 +395,7 @@ class OnlineAgent:
                      default=None)
         if oldest is None or now - oldest < timeout_s:
             return StepOutcome(None, None, None)
-        waiting = [k for k, wk in enumerate(self.workers) if wk.mode is AgentMode.TRAIN
-                   and wk.held is None and not self.learner.stream_full(k)]
-        warning = (f'updating without worker(s) {waiting}: held workers waited '
+        warning = (f'updating without worker(s) {self.waiting_for()}: held workers waited '
                    f'{now - oldest:.1f} s for their steps')
         self._warn(warning)
         metrics, released = self._update_if_ready(force=True)

@@ -226,3 +226,36 @@ def test_a_new_eval_round_takes_a_new_snapshot_and_the_same_round_keeps_it(ros):
     assert evaluate(1) is not first             # the next round, straight after: a new one
     bad = agent.set_parameters([Parameter('eval_round', value='x')])[0]
     assert not bad.successful and agent.agent.workers[0].snapshot is not first
+
+
+@pytest.mark.node
+def test_held_workers_do_not_wait_for_a_worker_the_trainer_calls_idle(ros):
+    from curla_agent.ros.agent_node import parse_workers
+
+    assert parse_workers('') == frozenset() and parse_workers('1, 3') == {1, 3}
+    agent = ros.add(AgentNode(context=ros.context, parameter_overrides=[
+        Parameter('horizon', value=2), Parameter('batch_size', value=2),
+        Parameter('workers', value=2), Parameter('hold_timeout_s', value=30.0),
+    ]))
+    peer = ros.node('peer')
+    got = []
+    ns = topics.worker_namespace(0, 2)
+    peer.create_subscription(JointState, topics.scoped(topics.CONTROL, ns), got.append,
+                             LOCKSTEP_QOS)
+    pubs = {part: peer.create_publisher(msg_type, topics.scoped(name, ns), LOCKSTEP_QOS)
+            for part, msg_type, name in (('latent', Image, topics.LATENT),
+                                         ('status', JointState, topics.STATUS),
+                                         ('reward', JointState, topics.REWARD))}
+    ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()))
+    for step in range(3):  # step 2 completes worker 0's horizon: held for worker 1's
+        send(pubs, 100 + step, step, reward=1.0)
+        if step < 2:
+            assert ros.spin_until(lambda step=step: len(got) == step + 1)
+    ros.spin_for(0.4)
+    assert len(got) == 2 and agent.agent.holds
+    bad = agent.set_parameters([Parameter('idle_workers', value='x')])[0]
+    assert not bad.successful and 'comma-separated worker numbers' in bad.reason
+    assert agent.set_parameters([Parameter('idle_workers', value='1')])[0].successful
+    assert ros.spin_until(lambda: len(got) == 3, timeout=2.0)   # not after hold_timeout_s
+    assert agent.agent.learner.n_updates == 1 and not agent.agent.holds
+    assert ns_from_stamp(got[-1].header.stamp) == 102

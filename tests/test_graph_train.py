@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -122,8 +123,13 @@ def test_train_runs_the_curriculum_over_the_graph_and_its_bag_matches(params_fil
 
 def test_train_with_two_workers_runs_a_sim_and_an_encoder_each_and_trains_the_budget(
         params_file, tmp_path):
+    # A horizon of 64 a worker: updates come often, and at the end one worker has no
+    # episode while the other's stream fills; the agent is told and does not hold it.
+    params = yaml.safe_load(params_file.read_text())
+    params['curla_agent']['ros__parameters'].update(horizon=64, batch_size=32)
+    (tmp_path / 'params.yaml').write_text(yaml.safe_dump(params))
     out = _curla('train', '--run', 'w', '--workers', '2', '--no-bag', '--params',
-                 str(params_file), '--runs-dir', 'runs', '--total-steps', '400',
+                 'params.yaml', '--runs-dir', 'runs', '--total-steps', '400',
                  '--max-episode-steps', '40', '--eval-every-steps', '200', cwd=tmp_path)
     assert out.returncode == 0, out.stdout + out.stderr
     run = tmp_path / 'runs' / 'w'
@@ -141,6 +147,11 @@ def test_train_with_two_workers_runs_a_sim_and_an_encoder_each_and_trains_the_bu
     assert all(r.worker == 0 for r in evals)
     state = json.loads((run / 'trainer_state.json').read_text())['state']
     assert state['train_steps'] == 400 and state['episodes_done'] == len(records)
-    logs = {p.name for p in (run / 'logs').iterdir()}
+    logs = {p.name: p.read_text() for p in (run / 'logs').iterdir()}
     assert {'curla_sim.w0.log', 'curla_sim.w1.log', 'curla_encoder.w0.log',
-            'curla_encoder.w1.log', 'curla_agent.log', 'curla_trainer.log'} <= logs
+            'curla_encoder.w1.log', 'curla_agent.log', 'curla_trainer.log'} <= set(logs)
+    assert logs['curla_agent.log'].count(']: update ') >= 2
+    # a held worker released for an idle one waited 0 s, never hold_timeout_s (10 s)
+    waits = re.findall(r'held workers waited ([\d.]+) s', logs['curla_agent.log'])
+    assert all(float(w) < 1.0 for w in waits), waits
+    assert 'WARN' not in logs['curla_trainer.log'], logs['curla_trainer.log']

@@ -2,6 +2,7 @@ import json
 import time
 
 import pytest
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import String
@@ -178,9 +179,13 @@ def test_two_workers_each_run_their_own_sim_and_share_the_curriculum(ros, tmp_pa
     for k in (0, 1):
         ros.add(SimNode(context=ros.context, namespace=topics.worker_namespace(k, 2)))
     agent = ros.node('curla_agent')
-    for name, value in (('mode', 'train'), ('eval_action', ''), ('eval_round', -1)):
+    for name, value in (('mode', 'train'), ('eval_action', ''), ('eval_round', -1),
+                        ('idle_workers', '')):
         agent.declare_parameter(name, value)
-    rewards, modes, saves = {0: [], 1: []}, [], []
+    rewards, modes, saves, idle = {0: [], 1: []}, [], [], []
+    agent.add_on_set_parameters_callback(lambda params: (idle.extend(
+        p.value for p in params if p.name == 'idle_workers'), SetParametersResult(
+        successful=True))[1])
     agent.create_service(Trigger, topics.AGENT_SAVE,
                          lambda req, res: (saves.append(1), setattr(res, 'success', True))
                          and res)
@@ -228,6 +233,9 @@ def test_two_workers_each_run_their_own_sim_and_share_the_curriculum(ros, tmp_pa
     assert {m for m, _ in modes} == {'train', 'eval'}
     assert all(r >= 0 for m, r in modes if m == 'eval')
     assert len(saves) == len(records)  # checkpoint_every=1
+    # at the end the budget is promised to the episodes in flight: the agent hears of the
+    # workers left without one (and does not hold the others for them)
+    assert idle and all(v in ('0', '1') for v in idle)
     state = json.loads((tmp_path / 'run' / 'trainer_state.json').read_text())
     assert state['state']['episodes_done'] == len(records)
     assert state['state']['train_steps'] == 100

@@ -9,6 +9,7 @@ from curla_trainer.ros.trainer_workers import (
     Slot,
     Watch,
     agent_parameters,
+    idle_workers,
     sim_parameters,
     watch,
     worker_names,
@@ -95,3 +96,11 @@ def test_overlapping_checkpoints_never_write_an_older_state_after_a_newer_one():
     assert log.replied(c, False) is None                 # a failed save writes nothing
     d = log.due('state after 13')
     assert log.replied(d, True) == 'state after 13' and log.in_flight == 0
+
+
+def test_the_agent_hears_of_the_idle_workers_by_number():
+    slots = [Slot(worker_names(k, 3)) for k in range(3)]
+    assert idle_workers(slots) == ''
+    slots[1].set_phase(Phase.IDLE)
+    slots[2].set_phase(Phase.IDLE)
+    assert idle_workers(slots) == '1,2'

@@ -93,6 +93,11 @@ class AgentNodeParams:
     hold_timeout_s: float = 10.0
     """With several workers: how long a worker held for the update waits for a silent one
     before the update runs without it (a dead or lost worker)."""
+    idle_workers: str = ''
+    """With several workers: the workers that have no episode now, comma-separated (the
+    trainer sets it: its budget is promised to the episodes in flight). Held workers do
+    not wait for them: once every worker the update waits for is idle it runs at once,
+    as the in-process loop's release, not after hold_timeout_s."""
     eval_round: int = -1
     """With several workers: the evaluation round worker 0's EVAL belongs to (the trainer
     sets it with `mode`); a new value takes a new snapshot of the policy, as a round
@@ -100,6 +105,15 @@ class AgentNodeParams:
 
     def __post_init__(self):
         coerce_fields(self)
+
+
+def parse_workers(text: str) -> frozenset[int]:
+    """The worker numbers of a comma-separated list ('' = none); ValueError if malformed."""
+    try:
+        return frozenset(int(part) for part in str(text).split(',') if part.strip())
+    except ValueError:
+        raise ValueError(f'idle_workers must be comma-separated worker numbers, '
+                         f'got {text!r}') from None
 
 
 class _WorkerIO:
@@ -152,6 +166,7 @@ class AgentNode(Node):
                                             (JointState, topics.REWARD, self._on_reward)):
                 lean_subscription(self, msg_type, topics.scoped(name, io.namespace),
                                   functools.partial(handler, k))
+        self._idle = parse_workers(p.idle_workers)
         self.create_service(Trigger, topics.AGENT_SAVE, self._on_save)
         self.create_service(Trigger, topics.AGENT_LOAD, self._on_load)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -229,6 +244,13 @@ class AgentNode(Node):
                 self._step(k, stamp_from_ns(stamp_ns), parts)
         if len(self.workers) > 1:
             self._publish(self.agent.release_stalled(self._param('hold_timeout_s')))
+            self._release_for_idle()
+
+    def _release_for_idle(self) -> None:
+        """Update now when the held workers wait only for idle ones (`idle_workers`)."""
+        waiting = self.agent.waiting_for()
+        if self.agent.holds and waiting and set(waiting) <= self._idle:
+            self._publish(self.agent.release_stalled(0.0))
 
     # -- the step -------------------------------------------------------------------------
 
@@ -308,8 +330,14 @@ class AgentNode(Node):
         mode = None
         eval_action = self.get_parameter('eval_action').value
         new_snapshot = False
+        idle = None
         for param in params:
-            if param.name == 'eval_round':  # an integer (rclpy checks the type)
+            if param.name == 'idle_workers':
+                try:
+                    idle = parse_workers(param.value)
+                except ValueError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+            elif param.name == 'eval_round':  # an integer (rclpy checks the type)
                 new_snapshot = param.value != self.get_parameter('eval_round').value
                 mode = mode or self.agent.mode
             elif param.name == 'mode':
@@ -334,6 +362,8 @@ class AgentNode(Node):
                 problem = seconds_problem(param.name, param.value)
                 if problem:
                     return SetParametersResult(successful=False, reason=problem)
+        if idle is not None:
+            self._idle = idle
         for param in params:
             if param.name == 'reward_timeout_s':
                 for io in self.workers:

@@ -75,6 +75,7 @@ from curla_trainer.ros.trainer_workers import (
     Slot,
     Watch,
     agent_parameters,
+    idle_workers,
     sim_parameters,
     watch,
     worker_names,
@@ -161,6 +162,7 @@ class TrainerNode(Node):
         self._save = self.create_client(Trigger, topics.AGENT_SAVE)
         self._agent_params = AsyncParameterClient(self, p['agent_node'])
         self._checkpoints = Checkpoints()
+        self._idle_told = ''
 
         self._run_phase: Phase | None = None
         """FINISHING or FINISHED once the run ends; None while the workers run."""
@@ -221,6 +223,15 @@ class TrainerNode(Node):
                 self.get_logger().warning('no worker has an episode and the curriculum is '
                                           'not finished; ending the run')
             self._finish()
+        else:
+            self._tell_idle()
+
+    def _tell_idle(self) -> None:
+        """Several workers: tell the agent which have no episode (held ones do not wait)."""
+        idle = idle_workers(self.slots)
+        if self.core.workers > 1 and idle != self._idle_told:
+            self._idle_told = idle
+            self._agent_params.set_parameters([Parameter('idle_workers', value=idle)])
 
     def _start(self, k: int) -> None:
         """Begin worker k's next plan now (WorkerLoop's order), then configure it."""

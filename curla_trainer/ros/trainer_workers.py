@@ -10,7 +10,9 @@ The rules are WorkerLoop's (curla_trainer.inprocess), read for messages: a worke
 episodes asks the core for its next plan and begins it at once (the curriculum numbers
 episodes at begin, so the next worker's plan depends on it), then configures its sim and,
 on worker 0, the agent's mode, then resets. A worker the core has no plan for waits
-(`Phase.IDLE`) until another worker's episode ends. Evaluation runs on worker 0 only.
+(`Phase.IDLE`) until another worker's episode ends, and the agent is told (`idle_workers`)
+so that the workers it holds for the update do not wait for an idle one (WorkerLoop's
+release of held workers). Evaluation runs on worker 0 only.
 """
 
 import time
@@ -111,6 +113,11 @@ class Slot:
         """Enter `phase` (now, or at monotonic `now`)."""
         self.phase = phase
         self.since = time.monotonic() if now is None else now
+
+
+def idle_workers(slots) -> str:
+    """The agent's `idle_workers` value: the idle slots' workers, comma-separated."""
+    return ','.join(str(k) for k, slot in enumerate(slots) if slot.phase is Phase.IDLE)
 
 
 class Watch(Enum):
