@@ -24,3 +24,10 @@ sb3boundclip:
   # 106k and fell to 0.27 laps at 135k after 3-lap evaluations; clipped steps may hold it.
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 max_grad_norm: 0.5}
+sb3boundstd:
+  # sb3bound with half the initial sigma (0.2): the parked evaluations are the throttle's
+  # dead zone (the car does not move below a throttle of about 0.1, measured) under
+  # E[clip(a)] = 0.08 for a mean of -0.2 at sigma 0.4; with less noise to move the car in
+  # training, the mean itself must reach the working throttle.
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                initial_std: 0.2}
