@@ -328,6 +328,69 @@ def test_recording_keeps_frames_by_episode_kind_in_receive_order(tmp_path):
     assert [m.publish_time_ns for m in got if m.topic == topics.EPISODE] == [t[4], t[7], t[10]]
 
 
+@pytest.mark.unit
+def test_two_workers_frames_are_each_judged_by_their_own_workers_status(tmp_path):
+    # The bag of `curla train --workers 2`: both sims stamp the same instants, worker 0
+    # evaluates while worker 1 trains; each frame goes by its own worker's status.
+    from curla_trainer.bag.recording import Recording
+    from curla_trainer.bag.synthetic import TYPES, image
+
+    def w(k, name):
+        return topics.scoped(name, topics.worker_namespace(k, 2))
+
+    table = [(w(k, t), TYPES[t], [QosSpec()]) for k in (0, 1)
+             for t in (topics.IMAGE, topics.STATUS)]
+    recording = Recording(tmp_path / 'b', table,
+                          RecordingConfig(camera_every_train=2, camera_every_eval=1))
+    assert sorted(recording.gates) == [0, 1]
+    pixels = np.zeros((2, 3, 3), np.uint8)
+    wall = 1_700_000_000_000_000_000
+    ns = 1_000_000_000
+    for step in range(4):
+        # worker 1's frame and status arrive between worker 0's frame and its status
+        recording.record(w(0, topics.IMAGE), image(ns, pixels), wall + 4 * step)
+        recording.record(w(1, topics.IMAGE), image(ns, pixels), wall + 4 * step + 1)
+        recording.record(w(1, topics.STATUS), _status(ns, step, False), wall + 4 * step + 2)
+        recording.record(w(0, topics.STATUS), _status(ns, step, True), wall + 4 * step + 3)
+        ns += 50_000_000
+    recording.close()
+    got = list(BagReader(tmp_path / 'b').messages())
+    steps = {k: [(m.publish_time_ns - 1_000_000_000) // 50_000_000 for m in got
+                 if m.topic == w(k, topics.IMAGE)] for k in (0, 1)}
+    assert steps == {0: [0, 1, 2, 3], 1: [0, 2]}   # evaluation: all; training: every 2nd
+    # a held frame is written when its status comes: each worker's messages stay in
+    # receive order (another worker's may come between a frame and its write)
+    for k in (0, 1):
+        times = [m.log_time_ns for m in got if topics.worker_topic(m.topic)[0] == k]
+        assert times == sorted(times) and len(times) == 4 + len(steps[k])
+
+
+@pytest.mark.unit
+def test_recorded_topics_are_todays_with_one_worker_and_each_workers_with_several():
+    from curla_trainer.bag.policy import recorded_topic_names
+
+    one = ['/clock', '/camera/image_raw', '/camera/camera_info', '/odom', '/vehicle/status',
+           '/collision', '/vae/latent', '/vehicle/control', '/trainer/reward',
+           '/trainer/episode', '/agent/metrics']
+    assert recorded_topic_names(False) == one
+    assert recorded_topic_names(True, 1) == [*one, '/camera/chase/image_raw']
+    two = recorded_topic_names(True, 2)
+    assert two[:9] == ['/w0' + t for t in one[:9]]
+    assert two[9:18] == ['/w1' + t for t in one[:9]]
+    assert two[18:] == ['/trainer/episode', '/agent/metrics', '/w0/camera/chase/image_raw',
+                        '/w1/camera/chase/image_raw']
+    # a topic's worker and its own name back, for every one of them
+    assert [topics.worker_topic(t) for t in (two[8], two[17], two[18])] == [
+        (0, topics.REWARD), (1, topics.REWARD), (None, topics.EPISODE)]
+    assert topics.worker_topic(topics.STATUS) == (0, topics.STATUS)
+    for name in ('/w1/trainer/episode', '/wx/vehicle/status', '/w01/vehicle/status', '/w1'):
+        assert topics.worker_topic(name) == (None, name)
+    cfg = RecordingConfig(camera_every_train=3)
+    assert not keep_message(cfg, '/w1/camera/image_raw', False, 1)
+    assert keep_message(cfg, '/w1/camera/image_raw', False, 3)
+    assert keep_message(cfg, '/w1/vehicle/status', False, 1)
+
+
 @pytest.mark.node
 def test_recorder_node_writes_received_bytes(tmp_path, ros):
     from rclpy.serialization import deserialize_message

@@ -4,6 +4,8 @@ One place for every name, so nodes, the recorder and the bag tools cannot drift 
 See the topic table in README.md.
 """
 
+import functools
+
 CLOCK = '/clock'
 IMAGE = '/camera/image_raw'              # sensor_msgs/Image rgb8, sim -> encoder
 CAMERA_INFO = '/camera/camera_info'      # sensor_msgs/CameraInfo, sim
@@ -33,6 +35,23 @@ def worker_namespace(worker: int, workers: int) -> str:
     if not 0 <= int(worker) < int(workers):
         raise ValueError(f'worker {worker} out of range for {workers} worker(s)')
     return '' if int(workers) == 1 else f'/w{int(worker)}'
+
+
+@functools.cache
+def worker_topic(name: str) -> tuple[int | None, str]:
+    """(worker, per-worker name) of a topic or service; `scoped`'s inverse.
+
+    '/w1/vehicle/status' -> (1, '/vehicle/status'); a per-worker name at the root (one
+    worker) is worker 0's: '/vehicle/status' -> (0, '/vehicle/status'); a name of the run
+    ('/trainer/episode') or any other -> (None, name).
+    """
+    if name in WORKER_NAMES:
+        return 0, name
+    head, sep, rest = name[1:].partition('/')
+    if (name.startswith('/w') and sep and head[1:].isdigit() and f'/{rest}' in WORKER_NAMES
+            and head == f'w{int(head[1:])}'):
+        return int(head[1:]), f'/{rest}'
+    return None, name
 
 
 def scoped(name: str, namespace: str) -> str:

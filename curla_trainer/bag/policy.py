@@ -43,16 +43,42 @@ class RecordingConfig:
         return self.camera_every_eval if evaluation else self.camera_every_train
 
 
+WORKER_RECORDED = (topics.CLOCK, topics.IMAGE, topics.CAMERA_INFO, topics.ODOM, topics.STATUS,
+                   topics.COLLISION, topics.LATENT, topics.CONTROL, topics.REWARD)
+"""Each rollout worker's topics a bag holds (under /w<k> with several workers)."""
+
+RUN_RECORDED = (topics.EPISODE, topics.AGENT_METRICS)
+"""The run's topics a bag holds, one for all workers: the trainer's episode summaries
+(each names its `worker`) and the agent's metrics per PPO update."""
+
+
+def recorded_topic_names(record_chase: bool = False, workers: int = 1) -> list[str]:
+    """Every topic a run's bag holds, in the recorder's order.
+
+    With one worker its topics at the root, then the run's, then the chase view (the
+    bag of before workers, topic for topic); with several each worker's topics under its
+    namespace, worker by worker, then the run's, then each worker's chase view.
+    """
+    spaces = [topics.worker_namespace(k, workers) for k in range(int(workers))]
+    names = [topics.scoped(name, ns) for ns in spaces for name in WORKER_RECORDED]
+    names += RUN_RECORDED
+    if record_chase:
+        names += [topics.scoped(topics.CHASE_IMAGE, ns) for ns in spaces]
+    return names
+
+
 def keep_message(config: RecordingConfig, topic: str, evaluation: bool,
                  frame_index: int) -> bool:
     """Whether to record a message.
 
+    `topic` may be a worker's (/w1/camera/image_raw: the camera rate applies to it too).
     `frame_index` is the frame's step within its episode (0 first; the recorder takes it
     from the status of the frame's stamp), so with N = 10 the frames of steps 0, 10, 20, ...
     are kept.
     """
     if not config.enabled:
         return False
+    topic = topics.worker_topic(topic)[1]  # a worker's (/w1/camera/image_raw) as its own
     if topic not in config.camera_topics:
         return True
     every = config.camera_every(evaluation)

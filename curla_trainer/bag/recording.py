@@ -20,6 +20,11 @@ first is held until that status comes (the sim publishes it right after the fram
 written then, before the status, with its own receive time. A frame whose status cannot
 come any more (a later status came first, or the bag closes) is kept: only a status can
 say a frame may go.
+
+With several rollout workers (the bag of `curla train --workers N`) every worker's frames
+are judged by that worker's own status (/w1/camera/image_raw by /w1/vehicle/status): a
+FrameGate per worker, since the workers' sims keep their own sim time and may stamp the
+same instant. An unstamped message gets the latest stamp seen on any topic.
 """
 
 import struct
@@ -47,6 +52,8 @@ class Received(NamedTuple):
 
 class FrameGate:
     """Decide camera frames by the status of their stamp (module docstring); ROS-free.
+
+    One worker's: its frames and its statuses only (`Recording` keeps one per worker).
 
     `status()` and `frame()` return the frames to write now, in arrival order.
     """
@@ -111,15 +118,26 @@ class Recording:
         self.config = config = config or RecordingConfig()
         self.writer = BagWriter(directory, chunk_size=config.chunk_size,
                                 flush_every_s=config.flush_every_s, continue_bag=continue_bag)
-        self.gate = FrameGate(config)
+        self.gates: dict[int, FrameGate] = {0: FrameGate(config)}
+        """Each worker's FrameGate (worker 0's the only one with one worker)."""
         self.latest_stamp_ns = 0
         self.received: dict[str, int] = {}
         """Messages received per topic since the start (recorded or not)."""
         self._stamped: dict[str, bool] = {}
+        self._routes: dict[str, tuple[int, str]] = {}
+        """topic -> (its worker, its per-worker name): whose gate and status it is."""
         self._closed = False
         for topic, type_name, qos in topic_table:
             self.writer.add_topic(topic, type_name, list(qos))
             self._stamped[topic] = leads_with_stamp(type_name)
+            worker, name = topics.worker_topic(topic)
+            self._routes[topic] = worker or 0, name  # a run's topic goes by worker 0's gate
+            self.gates.setdefault(worker or 0, FrameGate(config))
+
+    @property
+    def gate(self) -> FrameGate:
+        """Worker 0's FrameGate (the only one with one worker)."""
+        return self.gates[0]
 
     @property
     def total_received(self) -> int:
@@ -135,11 +153,12 @@ class Recording:
         if self._stamped[topic]:
             self.latest_stamp_ns = leading_stamp_ns(data)
         msg = Received(topic, data, receive_ns, self.latest_stamp_ns)
-        if topic in self.config.camera_topics:
-            self._write(self.gate.frame(msg))
+        worker, name = self._routes[topic]
+        if name in self.config.camera_topics:
+            self._write(self.gates[worker].frame(msg))
             return
-        if topic == topics.STATUS:
-            self._write(self.gate.status(msg.stamp_ns, *_kind_and_step(data)))
+        if name == topics.STATUS:
+            self._write(self.gates[worker].status(msg.stamp_ns, *_kind_and_step(data)))
         self._write([msg])
 
     def _write(self, messages: Sequence[Received]) -> None:
@@ -149,7 +168,8 @@ class Recording:
     def close(self) -> None:
         """Write the frames still held, then finalize the bag (summary + metadata.yaml)."""
         if not self._closed:
-            self._write(self.gate.flush())
+            for gate in self.gates.values():
+                self._write(gate.flush())
             self._closed = True
         self.writer.close()
 

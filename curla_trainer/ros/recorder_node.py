@@ -6,6 +6,9 @@ wake-ups for the ten or so recorded messages a step would be the trainer's, and 
 is on the lockstep path). A thin node around `curla_trainer.ros.recorder.BagRecorder`;
 which camera frames are kept is decided by `curla_trainer.bag.recording` from the status of
 each frame's own stamp, so the recorder needs no word from the trainer about the episode.
+With several rollout workers (`workers`) it records every worker's topics, under /w<k>,
+and each worker's frames go by that worker's status; the trainer's episode summaries and
+the agent's metrics are the run's, recorded once.
 
 Stopping: SIGINT or SIGTERM (the launcher's stop, or the kernel's when the launcher dies)
 does not end the node at once. It takes what is still queued (until nothing arrived for
@@ -39,7 +42,7 @@ from curla_sim.ros.common import (
     spin_until,
 )
 from curla_sim.ros.params import declare_config
-from curla_trainer.bag.policy import RecordingConfig
+from curla_trainer.bag.policy import RecordingConfig, recorded_topic_names
 from curla_trainer.errors import ConfigError
 from curla_trainer.ros.recorder import BagRecorder
 
@@ -60,22 +63,29 @@ class RecorderParams:
     """Add a new file to the bag in bag_dir instead of starting a new bag."""
     drain_s: float = 2.0
     """On a stop signal, take queued messages for at most this long before closing."""
+    workers: int = 1
+    """The run's rollout workers: each one's topics are recorded (under /w<k> with several;
+    `curla train` sets it from the trainer's `workers`)."""
 
 
-def recorded_topics(record_chase: bool) -> list[tuple[str, type, QoSProfile]]:
-    """(topic, message class, the QoS its publisher offers) of everything the bag holds."""
+def recorded_topics(record_chase: bool, workers: int = 1) -> list[tuple[str, type, QoSProfile]]:
+    """(topic, message class, the QoS its publisher offers) of everything the bag holds.
+
+    The topics are `policy.recorded_topic_names`: with several workers every worker's
+    under its namespace, and the run's episode summaries and agent metrics once.
+    """
     q = LOCKSTEP_QOS
-    table = [
-        (topics.CLOCK, Clock, q), (topics.IMAGE, Image, q),
-        (topics.CAMERA_INFO, CameraInfo, q), (topics.ODOM, Odometry, q),
-        (topics.STATUS, JointState, q), (topics.COLLISION, JointState, q),
-        (topics.LATENT, Image, q), (topics.CONTROL, JointState, q),
-        (topics.REWARD, JointState, q), (topics.EPISODE, String, LATCHED_QOS),
-        (topics.AGENT_METRICS, JointState, QoSProfile(depth=10)),
-    ]
-    if record_chase:
-        table.append((topics.CHASE_IMAGE, Image, q))
-    return table
+    kinds = {
+        topics.CLOCK: (Clock, q), topics.IMAGE: (Image, q), topics.CAMERA_INFO: (CameraInfo, q),
+        topics.ODOM: (Odometry, q), topics.STATUS: (JointState, q),
+        topics.COLLISION: (JointState, q), topics.LATENT: (Image, q),
+        topics.CONTROL: (JointState, q), topics.REWARD: (JointState, q),
+        topics.EPISODE: (String, LATCHED_QOS),
+        topics.AGENT_METRICS: (JointState, QoSProfile(depth=10)),
+        topics.CHASE_IMAGE: (Image, q),
+    }
+    return [(name, *kinds[topics.worker_topic(name)[1]])
+            for name in recorded_topic_names(record_chase, workers)]
 
 
 class RecorderNode(Node):
@@ -90,17 +100,20 @@ class RecorderNode(Node):
         problem = seconds_problem('drain_s', p['drain_s'])
         if problem:
             raise ConfigError(problem)
+        if p['workers'] < 1:
+            raise ConfigError(f'workers must be >= 1, got {p["workers"]}')
         self.recorder: BagRecorder | None = None
         if not p['bag_dir']:
             self.get_logger().warning('bag_dir is empty: nothing to record')
             return
         config = RecordingConfig(camera_every_train=p['camera_every_train'],
                                  camera_every_eval=p['camera_every_eval'])
-        table = recorded_topics(p['record_chase'])
+        table = recorded_topics(p['record_chase'], p['workers'])
         self.recorder = BagRecorder(self, p['bag_dir'], table, config,
                                     continue_bag=p['bag_continue'])
         self.get_logger().info(
             f'recording {len(table)} topics into {self.recorder.writer.path}'
+            + (f' ({p["workers"]} workers)' if p['workers'] > 1 else '')
             + (' (continuing the bag)' if p['bag_continue'] else ''))
 
     def drain(self, executor) -> None:
