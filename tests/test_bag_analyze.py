@@ -1,5 +1,6 @@
 """`curla bag info` / `analyze`: the bag alone gives back the live episode records."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -146,3 +147,42 @@ def test_an_episode_with_a_gap_in_its_states_is_not_complete(tmp_path):
     analyses, _ = analyze_bag(write_run_bag(tmp_path / 'gap', gap, summaries))
     assert [a.complete for a in analyses] == [True, False, True, False]
     assert analyses[1].record.termination is Termination.LAPS_DONE  # reached, yet not whole
+
+
+@pytest.mark.unit
+def test_a_bag_of_two_workers_gives_each_workers_records_merged_as_metrics_csv(tmp_path):
+    # `curla train --workers 2`: each worker's status and reward under /w<k>, on the same
+    # stamps and sim episode ids; the trainer numbered worker 1's first episode 0.
+    from curla_trainer.bag.synthetic import worker_runs, write_workers_bag
+
+    streams, live = worker_runs(2)
+    bag = write_workers_bag(tmp_path / 'w', streams)
+    analyses, warnings = analyze_bag(bag)
+    assert warnings == []
+    done = [a for a in analyses if a.complete]
+    assert [a.record for a in done] == live           # every field, in the run's order
+    assert [(a.record.episode, a.record.worker) for a in done] == [
+        (0, 1), (1, 0), (2, 1), (3, 0), (4, 1), (5, 0)]
+    # each worker's killed last episode (no summary) comes after, worker by worker
+    killed = analyses[len(done):]
+    assert [(a.record.worker, a.complete, len(a.steps)) for a in killed] == [
+        (0, False, 25), (1, False, 25)]
+    with MetricsWriter(tmp_path / 'metrics.csv') as writer:
+        for record in live:
+            writer.write(record)
+    out = subprocess.run(
+        [sys.executable, '-m', 'curla_trainer.cli', 'bag', 'analyze', str(bag), '--compare',
+         str(tmp_path / 'metrics.csv')], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert 'compared 6 episodes' in out.stderr and ': 0 differ' in out.stderr
+    assert out.stdout.splitlines()[0].split()[:2] == ['ep', 'w']   # a worker column
+    # a row of the wrong worker is a mismatch
+    swapped = [dataclasses.replace(r, worker=1 - r.worker) if r.episode == 3 else r
+               for r in live]
+    with MetricsWriter(tmp_path / 'swapped.csv') as writer:
+        for record in swapped:
+            writer.write(record)
+    out = subprocess.run(
+        [sys.executable, '-m', 'curla_trainer.cli', 'bag', 'analyze', str(bag), '--compare',
+         str(tmp_path / 'swapped.csv')], capture_output=True, text=True)
+    assert out.returncode == 1 and 'episode 3 differs' in out.stderr and 'worker' in out.stderr

@@ -98,12 +98,16 @@ def _analyze(args) -> int:
     if args.json:
         print(json.dumps([_analysis_row(a) for a in analyses], indent=2))
     else:
-        print(f'{"ep":>5} {"kind":<5} {"laps":>6} {"dist_m":>8} {"km/h":>6} {"coll":>4} '
+        # several workers: a column says whose each episode is
+        workers = len({a.record.worker for a in analyses}) > 1
+        print(f'{"ep":>5} ' + (f'{"w":>2} ' if workers else '')
+              + f'{"kind":<5} {"laps":>6} {"dist_m":>8} {"km/h":>6} {"coll":>4} '
               f'{"coll/km":>8} {"return":>8} {"steps":>6}  termination')
         for a in analyses:
             r = a.record
             note = '' if a.complete else '  (bag ends mid-episode)'
-            print(f'{r.episode:>5} {"eval" if r.evaluation else "train":<5} {r.laps:>6.3f} '
+            print(f'{r.episode:>5} ' + (f'{r.worker:>2} ' if workers else '')
+                  + f'{"eval" if r.evaluation else "train":<5} {r.laps:>6.3f} '
                   f'{r.distance_m:>8.1f} {r.avg_speed_kmh:>6.2f} {r.collisions:>4} '
                   f'{r.collisions_per_km:>8.2f} {r.episode_return:>8.2f} {r.steps:>6}  '
                   f'{r.termination.value}{note}')

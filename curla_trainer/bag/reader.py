@@ -207,21 +207,27 @@ class BagReader:
                          ) -> Iterator[tuple[Message, Channel, Schema | None]]:
         """Each Message record (of `topics`) with its Channel and Schema, in file order.
 
+        `topics` is a collection of names or a predicate on a name (`name -> bool`).
         The one place schemas and channels are tracked; `on_channel(channel, schema)` sees
         every channel as it is declared, with or without messages.
         """
-        wanted = set(topics) if topics is not None else None
+        if topics is None or callable(topics):
+            match = topics
+        else:
+            match = set(topics).__contains__
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
+        chosen: dict[int, bool] = {}
         for record in self._records():
             if isinstance(record, Message):
                 channel = channels[record.channel_id]
-                if wanted is None or channel.topic in wanted:
+                if match is None or chosen[record.channel_id]:
                     yield record, channel, schemas.get(channel.schema_id)
             elif isinstance(record, Schema):
                 schemas[record.id] = record
             elif isinstance(record, Channel):
                 channels[record.id] = record
+                chosen[record.id] = match is None or bool(match(record.topic))
                 if on_channel is not None:
                     on_channel(record, schemas.get(record.schema_id))
 
@@ -235,8 +241,9 @@ class BagReader:
              keep=None) -> Iterator[tuple[BagMessage, object]]:
         """Every message (of `topics`, default all); those of `decode` topics are decoded.
 
-        Yields (message, decoded object or None). `keep(message) -> bool`, when given,
-        drops messages before they are decoded. Decoding uses mcap_ros2 and the schema
+        `topics` is a collection of names or a predicate on a name. Yields (message,
+        decoded object or None). `keep(message) -> bool`, when given, drops messages
+        before they are decoded. Decoding uses mcap_ros2 and the schema
         embedded in the file, so no message package is needed.
         """
         from mcap_ros2.decoder import DecoderFactory

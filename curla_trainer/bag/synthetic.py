@@ -176,3 +176,68 @@ def write_run_bag(directory, steps, summaries, images=True, clock_topic=True, im
                 writer.write(topics.EPISODE, string(json.dumps(by_end[ns].as_row())),
                              wall + 4, ns)
     return directory
+
+
+def worker_runs(workers=2, rules=None, image_shape=(8, 16)):
+    """`synthetic_run` once per worker, numbered as the trainer numbers several workers.
+
+    Every worker runs the same episodes on the same stamps (their sims' own time), so
+    stamps and sim episode ids repeat across workers; the trainer's episode numbers go
+    round the workers from the last one (worker N-1's first episode is the run's 0), so the
+    run's order is not the workers' order. Returns (streams, live_records): per worker
+    (steps, [(end ns, record, sim episode)]), and every finished record by trainer episode.
+    """
+    import dataclasses
+
+    streams, live = [], []
+    for k in range(workers):
+        steps, records, summaries = synthetic_run(rules, image_shape)
+        numbered = []
+        for sim_episode, (ns, record) in enumerate(summaries):
+            episode = sim_episode * workers + (workers - 1 - k)
+            numbered.append((ns, dataclasses.replace(record, episode=episode, worker=k),
+                             sim_episode))
+        streams.append((steps, numbered))
+        live += [record for _, record, _ in numbered]
+    return streams, sorted(live, key=lambda r: r.episode)
+
+
+def write_workers_bag(directory, streams, images=True, lag=3):
+    """Write several workers' synthetic runs as the recorder would: each under /w<k>.
+
+    The workers step in turn, worker k `lag` * k steps behind worker 0 (so its stamps go
+    back from the last one in the bag); each summary carries its `worker` and
+    `sim_episode`, as the trainer's do.
+    """
+    workers = len(streams)
+    spaces = [topics.worker_namespace(k, workers) for k in range(workers)]
+    wall = 1_700_000_000_000_000_000
+    with BagWriter(directory) as writer:
+        for ns_ in spaces:
+            for topic in (topics.CLOCK, topics.IMAGE, topics.STATUS, topics.REWARD):
+                if topic != topics.IMAGE or images:
+                    writer.add_topic(topics.scoped(topic, ns_), TYPES[topic], [QosSpec()])
+        writer.add_topic(topics.EPISODE, TYPES[topics.EPISODE],
+                         [QosSpec(durability='transient_local', depth=1)])
+        ends = [{ns: (rec, sim) for ns, rec, sim in summaries} for _, summaries in streams]
+        for t in range(max(len(steps) for steps, _ in streams) + lag * (workers - 1)):
+            for k, (steps, _) in enumerate(streams):
+                i = t - lag * k
+                if not 0 <= i < len(steps):
+                    continue
+                s, ns = steps[i], steps[i]['ns']
+                wall += 1_000_000
+
+                def put(topic, data, at, ns=ns, k=k):
+                    writer.write(topics.scoped(topic, spaces[k]), data, at, ns)
+
+                put(topics.CLOCK, clock(ns), wall)
+                if images:
+                    put(topics.IMAGE, image(ns, s['image']), wall + 1)
+                put(topics.STATUS, joint_state(ns, s['status']), wall + 2)
+                put(topics.REWARD, joint_state(ns, s['reward']), wall + 3)
+                if ns in ends[k]:
+                    record, sim_episode = ends[k][ns]
+                    row = {**record.as_row(), 'sim_episode': sim_episode}
+                    writer.write(topics.EPISODE, string(json.dumps(row)), wall + 4, ns)
+    return directory
