@@ -161,16 +161,8 @@ def test_trainer_parameters_are_fixed_once_started_except_the_stall_timeout(ros)
     assert trainer.p['stall_timeout_s'] == 3.0
 
 
-def test_trainer_node_refuses_a_bag_with_several_workers(ros):
-    from curla_trainer.errors import ConfigError
-    from curla_trainer.ros.trainer_node import TrainerNode
-
-    with pytest.raises(ConfigError, match='bags with several workers are not yet supported'):
-        TrainerNode(context=ros.context, parameter_overrides=[
-            Parameter('workers', value=2), Parameter('bag_dir', value='/tmp/nowhere')])
-
-
-def test_two_workers_each_run_their_own_sim_and_share_the_curriculum(ros, tmp_path):
+@pytest.mark.parametrize('bag', [False, True], ids=['no-bag', 'bag'])
+def test_two_workers_each_run_their_own_sim_and_share_the_curriculum(ros, tmp_path, bag):
     from curla_sim.ros.sim_node import SimNode
     from curla_trainer.metrics import read_records
     from curla_trainer.ros.trainer_node import Phase, TrainerNode
@@ -211,10 +203,20 @@ def test_two_workers_each_run_their_own_sim_and_share_the_curriculum(ros, tmp_pa
                                   LOCKSTEP_QOS)
         agent.create_subscription(JointState, topics.scoped(topics.STATUS, ns),
                                   lambda _: None, LOCKSTEP_QOS)
+    extra = []
+    if bag:
+        # the recorder of both workers (the trainer waits for its readers of each one's)
+        from curla_trainer.ros.recorder_node import RecorderNode
+
+        ros.add(RecorderNode(context=ros.context, parameter_overrides=[
+            Parameter('bag_dir', value=str(tmp_path / 'bag')), Parameter('workers', value=2),
+            Parameter('camera_every_train', value=5)]))
+        extra = [Parameter('bag_dir', value=str(tmp_path / 'bag'))]
     trainer = ros.add(TrainerNode(context=ros.context, parameter_overrides=[
         Parameter('run_dir', value=str(tmp_path / 'run')), Parameter('workers', value=2),
         Parameter('total_steps', value=100), Parameter('max_episode_steps', value=15),
         Parameter('eval_every_steps', value=40), Parameter('checkpoint_every', value=1),
+        *extra,
     ]))
     assert ros.spin_until(lambda: trainer.phase is Phase.FINISHED, timeout=60.0)
     for _ in range(20):
@@ -239,3 +241,34 @@ def test_two_workers_each_run_their_own_sim_and_share_the_curriculum(ros, tmp_pa
     state = json.loads((tmp_path / 'run' / 'trainer_state.json').read_text())
     assert state['state']['episodes_done'] == len(records)
     assert state['state']['train_steps'] == 100
+    if bag:
+        _check_two_worker_bag(tmp_path / 'bag', records)
+
+
+def _check_two_worker_bag(bag, records):
+    """The bag has every state of both workers, each one's frames by its own episodes'
+    kind, and gives back metrics.csv, row for row, worker for worker."""
+    from curla_trainer.bag.analyze import analyze_bag, compare_records
+    from curla_trainer.bag.cdr import joint_state_values, leading_stamp_ns
+    from curla_trainer.bag.reader import BagReader
+
+    analyses, warnings = analyze_bag(bag)
+    assert warnings == [] and all(a.complete for a in analyses)
+    # in the order of the trainer's numbers (metrics.csv's rows are in the order they ended)
+    records = sorted(records, key=lambda r: r.episode)
+    assert [(a.record.episode, a.record.worker) for a in analyses] == [
+        (r.episode, r.worker) for r in records]
+    for analysis, live in zip(analyses, records, strict=True):
+        assert compare_records(analysis.record, live) == {}
+    for k in (0, 1):
+        status, image = (topics.scoped(t, f'/w{k}') for t in (topics.STATUS, topics.IMAGE))
+        steps, frames = {}, []
+        for msg in BagReader(bag).messages([status, image]):
+            if msg.topic == status:
+                stamp, v = joint_state_values(msg.data)
+                steps[stamp] = (v['eval'] >= 0.5, int(v['step']))
+            else:
+                frames.append(leading_stamp_ns(msg.data))
+        assert len(steps) == sum(r.steps + 1 for r in records if r.worker == k)
+        want = sorted(s for s, (ev, step) in steps.items() if ev or step % 5 == 0)
+        assert sorted(frames) == want

@@ -10,6 +10,7 @@ from curla_trainer.ros.trainer_workers import (
     Watch,
     agent_parameters,
     idle_workers,
+    recorder_readers,
     sim_parameters,
     watch,
     worker_names,
@@ -27,10 +28,21 @@ def test_one_worker_keeps_todays_names_and_several_go_under_their_namespace():
             w1.sim_node) == ('/w1', '/w1/vehicle/status', '/w1/trainer/reward', '/w1/sim/reset',
                              '/w1/camera/image_raw', '/w1/vae/latent', '/w1/vehicle/control',
                              '/w1/curla_sim')
+    assert (one.odom, w1.odom) == ('/odom', '/w1/odom')
     assert worker_names(0, 2).sim_node == '/w0/curla_sim'
     assert worker_names(1, 2, sim_node='/elsewhere/sim').sim_node == '/elsewhere/sim'
     with pytest.raises(ValueError):
         worker_names(2, 2)
+
+
+def test_a_recorder_is_ready_with_its_readers_of_every_workers_topics():
+    # one worker: today's topics (the recorder the only reader of /odom and the summaries)
+    assert recorder_readers([worker_names(0, 1)]) == [
+        ('/trainer/episode', 1), ('/trainer/reward', 2), ('/odom', 1), ('/camera/image_raw', 2)]
+    two = recorder_readers([worker_names(k, 2) for k in range(2)])
+    assert two[0] == ('/trainer/episode', 1) and len(two) == 7
+    assert ('/w1/odom', 1) in two and ('/w0/trainer/reward', 2) in two
+    assert ('/w1/camera/image_raw', 2) in two
 
 
 def _curriculum(eval_episodes=2):

@@ -34,7 +34,9 @@ service and sim (under /w<k>, `topics.worker_namespace`), with its own phase, st
 sequence and watchdog, and one TrainerCore serving all of them in WorkerLoop's order
 (`trainer_workers` has the rules: begin at the plan, evaluation on worker 0, idle workers
 wait for another's episode end). A checkpoint saves the trainer state of the moment it was
-due while the other workers go on. Bags with several workers are refused for now.
+due while the other workers go on. With a bag the recorder records every worker
+(`workers` too): the first episode waits for its readers of every worker's topics
+(`trainer_workers.recorder_readers`), and so does the episode after a restart.
 """
 
 import functools
@@ -76,6 +78,7 @@ from curla_trainer.ros.trainer_workers import (
     Watch,
     agent_parameters,
     idle_workers,
+    recorder_readers,
     sim_parameters,
     watch,
     worker_names,
@@ -134,11 +137,6 @@ class TrainerNode(Node):
             if problem:
                 raise ConfigError(problem)
         config = trainer_config(p, switches_eval_action=True)  # sets the agent's eval_action
-        if config.workers > 1 and p['bag_dir']:
-            raise ConfigError(f'workers {config.workers} with the bag {p["bag_dir"]}: bags '
-                              'with several workers are not yet supported (the recorder '
-                              'follows the topics of one worker only); train without one '
-                              '(--no-bag)')
         length = get_track(p['track']).length
         run_dir = p['run_dir'] or None
         if p['resume']:
@@ -392,11 +390,14 @@ class TrainerNode(Node):
         self.get_logger().info('run finished')
 
     def _recorder_ready(self) -> bool:
-        """The recorder's subscriptions are in the graph (it is the only reader of /odom)."""
-        return (self._pub_episode.get_subscription_count() >= 1
-                and self._pub_rewards[0].get_subscription_count() >= 2
-                and self.count_subscribers(topics.ODOM) >= 1
-                and self.count_subscribers(topics.IMAGE) >= 2)
+        """The recorder's subscriptions are in the graph, every worker's (`recorder_readers`).
+
+        This node's own topics count their matched readers, the others the graph's.
+        """
+        own = {pub.topic_name: pub for pub in (self._pub_episode, *self._pub_rewards)}
+        return all((own[topic].get_subscription_count() if topic in own
+                    else self.count_subscribers(topic)) >= readers
+                   for topic, readers in recorder_readers(s.names for s in self.slots))
 
     def _recording_ready(self, lockstep: bool, now: float) -> bool:
         """No bag, the recorder is there, or it was waited for `recorder_wait_s` in vain."""
@@ -415,8 +416,6 @@ class TrainerNode(Node):
         return False
 
     # --- a restarted recorder -------------------------------------------------------
-    RECORDED = (topics.REWARD, topics.EPISODE, topics.ODOM, topics.IMAGE)
-    """Topics whose readers tell a new recorder (it is the only reader of /odom)."""
 
     def _count_recorder_restarts(self) -> int:
         if not (self.p['bag_dir'] and self.core.run_dir):
@@ -430,7 +429,7 @@ class TrainerNode(Node):
     def _readers(self) -> dict[str, frozenset]:
         return {topic: frozenset(bytes(info.endpoint_gid) for info in
                                  self.get_subscriptions_info_by_topic(topic))
-                for topic in self.RECORDED}
+                for topic, _ in recorder_readers(s.names for s in self.slots)}
 
     def _watch_recorder(self) -> None:
         """Note a recorder restart listed since the last tick: the next episode waits."""

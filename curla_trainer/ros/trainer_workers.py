@@ -50,6 +50,7 @@ class WorkerNames:
     image: str
     latent: str
     control: str
+    odom: str
     sim_node: str
     """The sim node's fully qualified name when namespaced ('/w1/curla_sim'), else its name."""
 
@@ -60,7 +61,20 @@ def worker_names(worker: int, workers: int, sim_node: str = 'curla_sim') -> Work
     sim = sim_node if not ns or sim_node.startswith('/') else f'{ns}/{sim_node}'
     return WorkerNames(ns, *(topics.scoped(name, ns) for name in (
         topics.STATUS, topics.REWARD, topics.SIM_RESET, topics.IMAGE, topics.LATENT,
-        topics.CONTROL)), sim)
+        topics.CONTROL, topics.ODOM)), sim)
+
+
+def recorder_readers(workers) -> list[tuple[str, int]]:
+    """(topic, readers it has with the recorder there) of the topics that tell a recorder.
+
+    `workers` are the WorkerNames of the run's workers. The recorder reads every worker's
+    topics (`curla_trainer.bag.policy.recorded_topic_names`): it is the only reader of a
+    worker's odom and of the episode summaries, and one more of its reward (besides the
+    agent) and its image (besides the encoder). A recorder that follows one worker only
+    is not ready. The same topics tell a restarted recorder by its new readers.
+    """
+    return [(topics.EPISODE, 1)] + [(topic, readers) for names in workers for topic, readers
+                                    in ((names.reward, 2), (names.odom, 1), (names.image, 2))]
 
 
 def sim_parameters(plan) -> list[tuple[str, object]]:
