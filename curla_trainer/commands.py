@@ -63,8 +63,8 @@ def _register_train(subparsers) -> None:
                              '(faster; the same episodes as the graph)')
     parser.add_argument('--workers', type=int, metavar='N',
                         help="rollout workers: N sims feeding one learner (SB3's n_envs; "
-                             'default 1): over the graph a sim and an encoder each (more than '
-                             'one needs --no-bag), in-process stepped round-robin')
+                             'default 1): over the graph a sim and an encoder each (the bag '
+                             'records every one), in-process stepped round-robin')
     parser.add_argument('--resume', metavar='RUN_DIR', help='continue runs/NAME where it stopped')
     parser.add_argument('--params', metavar='YAML', help='params file (default: the shipped one)')
     parser.add_argument('--no-bag', action='store_true', help='do not record a bag')
@@ -124,10 +124,6 @@ def _train(args) -> int:
         bag_dir = None
     params = launch.resolve(base, preset, overrides, run_dir, bag_dir, bool(args.resume))
     trainer = params['curla_trainer']['ros__parameters']
-    if bag_dir and trainer.get('workers', 1) > 1:
-        raise ConfigError(f'--workers {trainer["workers"]} with a bag: bags with several '
-                          'workers are not yet supported (the recorder follows one worker); '
-                          'add --no-bag, or --in-process')
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / 'config.json').write_text(json.dumps({
         'agent': trainer['agent'], 'run': name, 'preset': preset,

@@ -15,7 +15,8 @@ worker k's under the namespace /w<k> (`topics.worker_namespace`; their topics an
 sim's reset service go there), one agent acts for all of them and one trainer runs the
 curriculum. A params file's `curla_sim` key does not reach a node named /w1/curla_sim, so
 the file the nodes read also has each worker's sections under its namespaced keys
-(`graph_params`). Their processes and logs are named curla_sim.w1 and so on.
+(`graph_params`). Their processes and logs are named curla_sim.w1 and so on. The one
+recorder records every worker's topics (its `workers`, set like the agent's).
 """
 
 import contextlib
@@ -217,9 +218,11 @@ def resolve(base: dict, preset: str | None, overrides: dict, run_dir: Path,
     # params file sets the agent's own; a seed given on the command line always does.
     if overrides.get('seed') is not None or 'seed' not in agent:
         agent['seed'] = int(trainer['seed'])
-    # The agent acts for the trainer's workers (one: its own default, the file unchanged).
-    if int(trainer.get('workers', 1)) > 1 or 'workers' in agent:
-        agent['workers'] = int(trainer.get('workers', 1))
+    # The agent acts for the trainer's workers and the recorder records each one (one:
+    # their own default, the file unchanged).
+    for node in (agent, recorder):
+        if int(trainer.get('workers', 1)) > 1 or 'workers' in node:
+            node['workers'] = int(trainer.get('workers', 1))
     return params
 
 

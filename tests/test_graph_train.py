@@ -39,15 +39,18 @@ def _curla(*args, cwd):
                           capture_output=True, text=True, timeout=600)
 
 
-def _frames_by_episode(bag):
-    """(sim episode, evaluation) -> (the steps recorded, the steps whose frame is in the bag)."""
+def _frames_by_episode(bag, namespace=''):
+    """(sim episode, evaluation) -> (the steps recorded, the steps whose frame is in the bag).
+
+    Of one worker's topics (under `namespace` with several)."""
     from curla_sim.ros import topics
     from curla_trainer.bag.cdr import joint_state_values, leading_stamp_ns
     from curla_trainer.bag.reader import BagReader
 
+    status, image = (topics.scoped(t, namespace) for t in (topics.STATUS, topics.IMAGE))
     steps, frames = {}, []
-    for msg in BagReader(bag).messages([topics.STATUS, topics.IMAGE]):
-        if msg.topic == topics.STATUS:
+    for msg in BagReader(bag).messages([status, image]):
+        if msg.topic == status:
             stamp, v = joint_state_values(msg.data)
             steps[stamp] = (int(v['episode']), v['eval'] >= 0.5, int(v['step']))
         else:
@@ -128,8 +131,8 @@ def test_train_with_two_workers_runs_a_sim_and_an_encoder_each_and_trains_the_bu
     params = yaml.safe_load(params_file.read_text())
     params['curla_agent']['ros__parameters'].update(horizon=64, batch_size=32)
     (tmp_path / 'params.yaml').write_text(yaml.safe_dump(params))
-    out = _curla('train', '--run', 'w', '--workers', '2', '--no-bag', '--params',
-                 'params.yaml', '--runs-dir', 'runs', '--total-steps', '400',
+    out = _curla('train', '--run', 'w', '--workers', '2', '--params', 'params.yaml',
+                 '--runs-dir', 'runs', '--bags-dir', 'bags', '--total-steps', '400',
                  '--max-episode-steps', '40', '--eval-every-steps', '200', cwd=tmp_path)
     assert out.returncode == 0, out.stdout + out.stderr
     run = tmp_path / 'runs' / 'w'
@@ -155,3 +158,24 @@ def test_train_with_two_workers_runs_a_sim_and_an_encoder_each_and_trains_the_bu
     waits = re.findall(r'held workers waited ([\d.]+) s', logs['curla_agent.log'])
     assert all(float(w) < 1.0 for w in waits), waits
     assert 'WARN' not in logs['curla_trainer.log'], logs['curla_trainer.log']
+
+    # The bag records both workers: the analysis gives back metrics.csv, every episode of
+    # each worker, field for field ...
+    bag = tmp_path / 'bags' / 'w'
+    out = _curla('bag', 'analyze', str(bag), '--json', '--compare', str(run / 'metrics.csv'),
+                 cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert f'compared {len(records)} episodes' in out.stderr and ': 0 differ' in out.stderr
+    rows = json.loads(out.stdout)
+    assert all(r['complete'] for r in rows)
+    assert sorted((r['episode'], r['worker']) for r in rows) == sorted(
+        (r.episode, r.worker) for r in records)
+    # ... and each worker's frames were kept by that worker's own episodes' kind
+    for k in (0, 1):
+        frames = _frames_by_episode(bag, f'/w{k}')
+        assert sum(len(steps) for steps, _ in frames.values()) >= sum(
+            r.steps + 1 for r in records if r.worker == k)
+        for (_, evaluation), (steps, kept) in frames.items():
+            every = 1 if evaluation else 10
+            assert kept == {s for s in steps if s % every == 0}, (k, evaluation, sorted(kept))
+        assert any(evaluation for _, evaluation in frames) == (k == 0)

@@ -687,12 +687,32 @@ def test_two_workers_in_process_train_exactly_the_budget(tmp_path):
 
 @pytest.mark.unit
 @pytest.mark.parametrize('argv, message', [
-    (['--workers', '2'], 'bags with several workers are not yet supported'),
+    (['--workers', '0'], '--workers must be >= 1'),
     (['--workers', '0', '--in-process'], '--workers must be >= 1'),
 ])
-def test_curla_train_refuses_several_workers_with_a_bag(tmp_path, capsys, argv, message):
+def test_curla_train_refuses_fewer_than_one_worker(tmp_path, capsys, argv, message):
     from curla_trainer.cli import main
 
     code = main(['train', '--run', 'x', '--runs-dir', str(tmp_path)] + argv)
     assert code == 1 and message in capsys.readouterr().err
     assert not (tmp_path / 'x').exists()  # refused before anything was written
+
+
+@pytest.mark.unit
+def test_with_a_bag_the_recorder_records_every_worker(tmp_path):
+    from curla_trainer.launch import DEFAULT_PARAMS, graph_processes, load_yaml, resolve
+
+    def resolved(workers, base=None):
+        return resolve(base or load_yaml(DEFAULT_PARAMS), None, {'workers': workers},
+                       tmp_path / 'run', tmp_path / 'bag', False)
+
+    two = resolved(2)
+    assert two['curla_recorder']['ros__parameters']['workers'] == 2
+    assert two['curla_agent']['ros__parameters']['workers'] == 2
+    assert [label for label, _ in graph_processes(two)][:2] == ['curla_recorder',
+                                                                'curla_sim.w0']
+    # one worker: the recorder's section as before (its own default), unless the file
+    # sets it (a resumed run of several workers keeps them)
+    one = resolved(None)
+    assert 'workers' not in one['curla_recorder']['ros__parameters']
+    assert resolved(None, base=two)['curla_recorder']['ros__parameters']['workers'] == 2
