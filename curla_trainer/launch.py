@@ -218,12 +218,20 @@ def resolve(base: dict, preset: str | None, overrides: dict, run_dir: Path,
     # params file sets the agent's own; a seed given on the command line always does.
     if overrides.get('seed') is not None or 'seed' not in agent:
         agent['seed'] = int(trainer['seed'])
-    # The agent acts for the trainer's workers and the recorder records each one (one:
-    # their own default, the file unchanged).
-    for node in (agent, recorder):
-        if int(trainer.get('workers', 1)) > 1 or 'workers' in node:
-            node['workers'] = int(trainer.get('workers', 1))
+    set_workers(params, int(trainer.get('workers', 1)))
     return params
+
+
+def set_workers(params: dict, workers: int) -> None:
+    """Run `workers` rollout workers: the agent acts and the recorder records for each.
+
+    With one, a node without a `workers` key keeps its own default (the file unchanged).
+    """
+    workers = int(workers)
+    for node in ('curla_trainer', 'curla_agent', RECORDER[0]):
+        section = node_params(params, node)
+        if workers > 1 or 'workers' in section:
+            section['workers'] = workers
 
 
 def budget_text(trainer: dict) -> str:
