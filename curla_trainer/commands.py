@@ -337,6 +337,10 @@ def _register_graph(subparsers) -> None:
     bench.add_argument('--rounds', type=int, default=1,
                        help='with --train: time the training graph this many times, each '
                             'between two bare runs; train_ratio is the median (default 1)')
+    bench.add_argument('--workers', type=int, default=1,
+                       help='N > 1: time the bare graph of N rollout workers (a sim and an '
+                            'encoder each, no learning) against that of one, one - N - one; '
+                            'workers_speedup is their ratio (default 1: graph vs in-process)')
     bench.add_argument('--json', action='store_true', help='print one JSON object')
     bench.set_defaults(handler=_graph_bench)
 
@@ -346,12 +350,17 @@ def _graph_bench(args) -> int:
 
     if args.rounds < 1:
         raise ConfigError(f'--rounds {args.rounds}: give 1 or more')
+    if args.workers < 1:
+        raise ConfigError(f'--workers {args.workers}: give 1 or more')
+    if args.workers > 1 and (args.train or args.train_parts):
+        raise ConfigError('--workers times the bare graph of N workers against one; it does '
+                          'not combine with --train or --train-parts')
     from curla_sim.report import print_result
     from curla_trainer.ros.bench import bench_graph
 
     result = bench_graph(args.steps, args.track, args.traffic, weights=args.weights,
                          pin=not args.no_pin, train=args.train, parts=args.train_parts,
-                         rounds=args.rounds)
+                         rounds=args.rounds, workers=args.workers)
     print_result(result, args.json)
     return 0
 

@@ -1,9 +1,18 @@
-"""`curla graph bench --train`: what each timed graph runs, and how its ratio is taken."""
+"""`curla graph bench --train` and `--workers`: what each timed graph runs, and how its
+ratio is taken."""
 
 import pytest
 
 from curla_trainer import launch
-from curla_trainer.ros.bench import TRAIN_PARTS, _train_variant, ratios_to_bare
+from curla_trainer.ros.bench import (
+    TRAIN_PARTS,
+    _train_variant,
+    _workers_variant,
+    learning_off_horizon,
+    ratios_to_bare,
+    worker_status_topics,
+    workers_speedup,
+)
 
 
 @pytest.mark.unit
@@ -34,3 +43,56 @@ def test_the_ladder_switches_on_one_part_of_training_at_a_time(tmp_path):
         assert parts_of(_train_variant(params, tmp_path, TRAIN_PARTS[:k + 1])) == set(
             TRAIN_PARTS[:k + 1])
     assert params == launch.load_yaml(launch.DEFAULT_PARAMS)   # left as they were
+
+
+@pytest.mark.unit
+def test_every_workers_status_is_counted_under_its_namespace():
+    assert worker_status_topics(1) == ['/vehicle/status']
+    assert worker_status_topics(3) == ['/w0/vehicle/status', '/w1/vehicle/status',
+                                       '/w2/vehicle/status']
+
+
+@pytest.mark.unit
+def test_the_workers_speedup_is_held_against_one_worker_before_and_after():
+    # one worker 50 then 60 steps/s around two workers' 88 in all
+    assert workers_speedup(88.0, [50.0, 60.0]) == pytest.approx(88.0 / (2 / (1 / 50 + 1 / 60)))
+    assert workers_speedup(75.0, [50.0, 50.0]) == pytest.approx(1.5)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('workers', [1, 2, 3])
+def test_the_workers_bare_graph_trains_every_worker_and_never_learns(tmp_path, workers):
+    from curla_agent.ppo.config import PPOConfig
+
+    params = launch.load_yaml(launch.DEFAULT_PARAMS)
+    launch.set_bag(params, tmp_path / 'bag')  # even one asked for is dropped
+    horizon = learning_off_horizon(1000, 50)
+    variant = _workers_variant(params, workers, horizon)
+    trainer, agent = (launch.node_params(variant, node)
+                      for node in ('curla_trainer', 'curla_agent'))
+    # the processes curla train starts for that many workers, with no recorder
+    labels = [label for label, _ in launch.graph_processes(variant)]
+    assert launch.run_workers(variant) == workers and launch.RECORDER[0] not in labels
+    assert len(labels) == 2 * workers + 2
+    # every worker trains (over the graph evaluation runs on worker 0 only) ...
+    assert not trainer.get('evaluate_episodes') and agent['mode'] == 'train'
+    assert agent.get('workers', 1) == workers    # the agent acts for each one
+    # ... and no stream fills in a timed run: the agent never updates
+    assert horizon > 2 * (1000 + 50) and horizon > PPOConfig().horizon
+    assert agent['horizon'] == horizon
+    assert not trainer.get('run_dir') and not agent.get('tensorboard_dir')
+    if workers > 1:  # the namespaced sections the workers' nodes read
+        assert f'/w{workers - 1}/curla_sim' in launch.graph_params(variant)
+    assert launch.node_params(params, 'curla_trainer').get('workers', 1) == 1  # left as is
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('argv, message', [
+    (['--workers', '0'], '--workers 0: give 1 or more'),
+    (['--workers', '2', '--train'], 'does not combine with --train'),
+    (['--workers', '2', '--train-parts'], 'does not combine with --train'),
+])
+def test_graph_bench_refuses_workers_it_cannot_time(capsys, argv, message):
+    from curla_trainer.cli import main
+
+    assert main(['graph', 'bench'] + argv) == 1 and message in capsys.readouterr().err

@@ -2,7 +2,9 @@
 
 Both loops run the same cores on the same machine in one command (sim, encoder, trainer,
 agent in the graph's order); the graph's rate is counted from /vehicle/status messages
-seen by a probe node, after a warm-up.
+seen by a probe node, after a warm-up. With `--workers N` it is instead the bare graph
+of N rollout workers against the bare graph of one (`bench_workers`), every worker's
+/w<k>/vehicle/status counted.
 """
 
 import contextlib
@@ -14,7 +16,6 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import rclpy
-import yaml
 from sensor_msgs.msg import JointState
 
 from curla_sim.ros import topics
@@ -71,7 +72,7 @@ def _inprocess(steps: int, weights: str, track: str, traffic: int) -> float:
 
 def bench_graph(steps: int, track: str = DEFAULT_TRACK, traffic: int = 0, warmup: int = 50,
                 weights: str | None = None, pin: bool = True, train: bool = False,
-                parts: bool = False, rounds: int = 1) -> dict:
+                parts: bool = False, rounds: int = 1, workers: int = 1) -> dict:
     """Steps/s of the graph and of the in-process loop, measured in one run.
 
     The graph's nodes get `curla train`'s CPU affinities unless `pin` is False; the
@@ -80,7 +81,8 @@ def bench_graph(steps: int, track: str = DEFAULT_TRACK, traffic: int = 0, warmup
     checkpoints, as `curla train` runs it) against the bare graph (the same nodes
     evaluating: no learning, nothing recorded), bare - train - bare. With `parts`, the
     training graph is built up one part at a time (TRAIN_PARTS), each timed, to say which
-    part costs what.
+    part costs what. With `workers` > 1, the comparison is the bare graph of that many
+    rollout workers against the bare graph of one (`_bench_workers`).
     """
     with tempfile.TemporaryDirectory() as tmp, launch.private_domain() as (domain, _):
         # The nodes and this process's probe meet on the run's own domain.
@@ -93,6 +95,8 @@ def bench_graph(steps: int, track: str = DEFAULT_TRACK, traffic: int = 0, warmup
         trainer.update(train_episodes=10**6, eval_every=0, traffic=traffic, switch_episode=0,
                        track=track, checkpoint_every=10**6)
         launch.node_params(params, 'curla_sim')['track'] = track
+        if workers > 1:
+            return _bench_workers(params, tmp, steps, warmup, pin, track, traffic, workers)
         names = [node for node, _ in (launch.RECORDER, *launch.NODES)]
         plan = launch.cpu_plan(names) if pin else {}
         if train or parts:
@@ -201,51 +205,142 @@ def _bench_train(params: dict, tmp: Path, steps: int, warmup: int, plan: dict, t
     return result
 
 
+WORKERS_TARGETS = {2: 1.5}
+"""The issue's target speedup by workers (2 workers on this 2-core machine)."""
+
+
+def worker_status_topics(workers: int) -> list[str]:
+    """Each worker's /vehicle/status (under /w<k> with several; the root with one)."""
+    return [topics.scoped(topics.STATUS, topics.worker_namespace(k, workers))
+            for k in range(workers)]
+
+
+def workers_speedup(aggregate: float, ones: Sequence[float]) -> float:
+    """The workers' aggregate rate over one worker's, timed before and after it."""
+    return ratios_to_bare([aggregate], ones)[0]
+
+
+def learning_off_horizon(steps: int, warmup: int) -> int:
+    """A PPO horizon no worker's stream fills in a timed run: the agent never updates.
+
+    A worker runs at most the warm-up and the timed steps (with one worker; fewer with
+    more) and what the graph steps before the probe sees it or after it stops; this
+    doubles that, and allocates ~150 bytes a transition and worker.
+    """
+    return 2 * (int(steps) + int(warmup)) + 10_000
+
+
+def _workers_variant(params: dict, workers: int, horizon: int) -> dict:
+    """The bare graph of `workers` rollout workers: training episodes, learning off.
+
+    Not every episode an evaluation as `_train_variant`'s bare graph: over the graph
+    evaluation runs on worker 0 only (an evaluation-only run leaves the others idle).
+    So every worker trains (the curriculum of `bench_graph`: stage 2 from the first
+    episode, no evaluation rounds) and the agent's `horizon` is never reached: it samples
+    and stores transitions as in training, and never updates. No bag, no files.
+    """
+    import copy
+
+    out = copy.deepcopy(params)
+    launch.set_workers(out, workers)
+    launch.set_bag(out, None)
+    launch.node_params(out, 'curla_trainer').update(evaluate_episodes=0, eval_every=0,
+                                                    run_dir='')
+    launch.node_params(out, 'curla_agent').update(horizon=int(horizon), mode='train',
+                                                  checkpoint_dir='', tensorboard_dir='')
+    return out
+
+
+def _bench_workers(params: dict, tmp: Path, steps: int, warmup: int, pin: bool, track: str,
+                   traffic: int, workers: int) -> dict:
+    """One worker - `workers` workers - one worker, the bare graph each (no learning)."""
+    horizon = learning_off_horizon(steps, warmup)
+    variants = {n: _workers_variant(params, n, horizon) for n in (1, workers)}
+    plans = {n: launch.cpu_plan([label for label, _ in launch.graph_processes(v)]) if pin
+             else {} for n, v in variants.items()}
+    ones = [sum(_time_rates(variants[1], tmp / 'one_0', steps // 2, warmup, plans[1]))]
+    rates = _time_rates(variants[workers], tmp / f'workers_{workers}', steps, warmup,
+                        plans[workers])
+    ones.append(sum(_time_rates(variants[1], tmp / 'one_1', steps - steps // 2, warmup,
+                                plans[1])))
+    one = len(ones) / sum(1.0 / r for r in ones)
+    result = {
+        'steps': steps, 'track': track, 'traffic': traffic, 'workers': workers,
+        'workers_steps_per_s': round(sum(rates), 1),
+        'one_worker_steps_per_s': round(one, 1),
+        'workers_speedup': round(workers_speedup(sum(rates), ones), 3),
+    }
+    if workers in WORKERS_TARGETS:
+        result['target_workers_speedup'] = WORKERS_TARGETS[workers]
+    result.update({
+        'per_worker_steps_per_s': [round(r, 1) for r in rates],
+        'one_worker_runs_steps_per_s': [round(r, 1) for r in ones],
+        'agent_horizon': horizon,
+        'cpu_plan': {node: sorted(cpus) for node, cpus in plans[workers].items()},
+        'one_worker_cpu_plan': {node: sorted(cpus) for node, cpus in plans[1].items()},
+    })
+    return result
+
+
 def _time_graph(params: dict, tmp: Path, steps: int, warmup: int, plan: dict) -> float:
-    """Start the four nodes on `params`, count /vehicle/status after `warmup`; steps/s."""
+    """Start the graph's nodes on `params`, count /vehicle/status after `warmup`; steps/s."""
+    return sum(_time_rates(params, tmp, steps, warmup, plan))
+
+
+def _time_rates(params: dict, tmp: Path, steps: int, warmup: int, plan: dict) -> list[float]:
+    """Each worker's steps/s while the graph of `params` runs `steps` steps in all.
+
+    Its processes are started as `curla train` starts them (`launch.graph_processes`,
+    `graph_params`, each worker's under its namespace); every worker's status is counted,
+    the clock starting once each has sent `warmup`.
+    """
     tmp.mkdir(parents=True, exist_ok=True)
-    params_file = tmp / 'params.yaml'
-    params_file.write_text(yaml.safe_dump(params))
-    procs = [NodeProcess(node, launch.node_argv(module, node, params_file),
-                         str(tmp / f'{node}.log'), cpus=plan.get(node))
-             for node, module in launch.graph_processes(params)]
+    params_file = launch.write_params(launch.graph_params(params), tmp)
+    procs = []
+    for label, module in launch.graph_processes(params):
+        node, namespace = launch.process_node(label)
+        procs.append(NodeProcess(label, launch.node_argv(module, node, params_file, namespace),
+                                 str(tmp / f'{label}.log'), cpus=plan.get(label)))
     # The probe counting steps is a fifth process: it shares the CPUs of the nodes
     # without their own, so that it never preempts the encoder either.
     own_cpus = os.sched_getaffinity(0)
     if plan:
         os.sched_setaffinity(0, plan['curla_trainer'])
     try:
-        with status_probe('curla_graph_bench') as (executor, count):
+        status = worker_status_topics(launch.run_workers(params))
+        with status_probe('curla_graph_bench', status) as (executor, count):
             def tails() -> dict[str, str]:
                 return {p.name: (tmp / f'{p.name}.log').read_text()[-800:] for p in procs}
 
-            if not spin_until(executor, lambda: count[0] >= warmup, 120.0):
-                raise RuntimeError(
-                    f'the graph did not reach {warmup} steps in 120 s: {tails()}')
-            start, t0 = count[0], time.perf_counter()
-            while count[0] < start + steps:
-                seen = count[0]
-                if not spin_until(executor, lambda seen=seen: count[0] > seen, 30.0):
-                    raise RuntimeError(f'the graph stalled after {seen - start} timed steps '
-                                       f'(none for 30 s): {tails()}')
-            return (count[0] - start) / (time.perf_counter() - t0)
+            if not spin_until(executor, lambda: min(count) >= warmup, 120.0):
+                raise RuntimeError(f'the graph did not reach {warmup} steps on every worker '
+                                   f'in 120 s (it has {count}): {tails()}')
+            start, t0 = list(count), time.perf_counter()
+            while sum(count) < sum(start) + steps:
+                seen = sum(count)
+                if not spin_until(executor, lambda seen=seen: sum(count) > seen, 30.0):
+                    raise RuntimeError(f'the graph stalled after {seen - sum(start)} timed '
+                                       f'steps (none for 30 s): {tails()}')
+            elapsed = time.perf_counter() - t0
+            return [(now - then) / elapsed for now, then in zip(count, start, strict=True)]
     finally:
         stop_all(procs)
         os.sched_setaffinity(0, own_cpus)
 
 
 @contextlib.contextmanager
-def status_probe(name: str):
-    """A node in this process counting /vehicle/status: yields (executor, [count]).
+def status_probe(name: str, status: Sequence[str] = (topics.STATUS,)):
+    """A node in this process counting statuses: yields (executor, [count per topic]).
 
     How the benchmarks (graph bench, bench/soak.py) measure the lockstep rate from outside
-    the graph: one status per step.
+    the graph: one status per step, on each of `status` (every worker's, with several).
     """
     rclpy.init()
     probe = rclpy.create_node(name)
-    count = [0]
-    lean_subscription(probe, JointState, topics.STATUS,
-                      lambda _: count.__setitem__(0, count[0] + 1))
+    count = [0] * len(status)
+    for i, topic in enumerate(status):
+        lean_subscription(probe, JointState, topic,
+                          lambda _, i=i: count.__setitem__(i, count[i] + 1))
     executor = make_executor()
     executor.add_node(probe)
     try:
