@@ -3,7 +3,7 @@ curla_agent:
     action_distribution: linear
     bound_coef: 0.1
     checkpoint_dir: /work/main/runs/screens/sb3bound-s2/checkpoints
-    load_on_start: false
+    load_on_start: true
     mode: train
     policy_file: ''
     tensorboard_dir: /work/main/runs/screens/sb3bound-s2/tb/agent
@@ -41,7 +41,7 @@ curla_trainer:
     eval_every_steps: 15000
     laps: 3.0
     max_episode_steps: 0
-    resume: false
+    resume: true
     run_dir: /work/main/runs/screens/sb3bound-s2
     seed: 2
     stall_timeout_s: 10.0
