@@ -96,3 +96,25 @@ def test_graph_bench_refuses_workers_it_cannot_time(capsys, argv, message):
     from curla_trainer.cli import main
 
     assert main(['graph', 'bench'] + argv) == 1 and message in capsys.readouterr().err
+
+
+@pytest.mark.graph
+def test_graph_bench_times_two_workers_against_one_and_counts_each():
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, '-m', 'curla_trainer.cli', 'graph', 'bench',
+                          '--workers', '2', '--steps', '100', '--json'],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result['workers'] == 2 and result['target_workers_speedup'] == 1.5
+    assert len(result['per_worker_steps_per_s']) == 2
+    assert all(rate > 0 for rate in result['per_worker_steps_per_s'])
+    assert len(result['one_worker_runs_steps_per_s']) == 2
+    assert result['workers_steps_per_s'] == pytest.approx(
+        sum(result['per_worker_steps_per_s']), abs=0.2)
+    assert result['workers_speedup'] == pytest.approx(
+        result['workers_steps_per_s'] / result['one_worker_steps_per_s'], rel=0.01)
+    assert {'cpu_plan', 'one_worker_cpu_plan', 'agent_horizon'} <= set(result)

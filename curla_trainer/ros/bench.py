@@ -225,7 +225,7 @@ def learning_off_horizon(steps: int, warmup: int) -> int:
 
     A worker runs at most the warm-up and the timed steps (with one worker; fewer with
     more) and what the graph steps before the probe sees it or after it stops; this
-    doubles that, and allocates ~150 bytes a transition and worker.
+    doubles that, and allocates ~300 bytes a transition and worker.
     """
     return 2 * (int(steps) + int(warmup)) + 10_000
 
