@@ -116,3 +116,13 @@ def test_the_agent_hears_of_the_idle_workers_by_number():
     slots[1].set_phase(Phase.IDLE)
     slots[2].set_phase(Phase.IDLE)
     assert idle_workers(slots) == '1,2'
+
+
+def test_the_recorder_must_read_every_topic_of_the_bag():
+    from curla_trainer.ros.trainer_workers import RECORDER_NODE, recorder_on_every_topic
+
+    seen = {'/odom': [RECORDER_NODE], '/vehicle/control': ['curla_sim']}
+    assert not recorder_on_every_topic(seen)     # seen on odom, not yet on control
+    seen['/vehicle/control'].append(RECORDER_NODE)
+    assert recorder_on_every_topic(seen)
+    assert not recorder_on_every_topic({**seen, '/clock': []})

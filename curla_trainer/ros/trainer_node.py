@@ -68,6 +68,7 @@ from curla_sim.ros.convert import reward_msg
 from curla_sim.ros.drops import DropCounter, Rejected, status_values, warn_drop
 from curla_sim.ros.params import declare_config
 from curla_sim.track import get_track
+from curla_trainer.bag.policy import recorded_topic_names
 from curla_trainer.episode import Termination
 from curla_trainer.errors import ConfigError
 from curla_trainer.launch import recorder_restarts
@@ -78,6 +79,7 @@ from curla_trainer.ros.trainer_workers import (
     Watch,
     agent_parameters,
     idle_workers,
+    recorder_on_every_topic,
     recorder_readers,
     sim_parameters,
     watch,
@@ -397,7 +399,15 @@ class TrainerNode(Node):
         own = {pub.topic_name: pub for pub in (self._pub_episode, *self._pub_rewards)}
         return all((own[topic].get_subscription_count() if topic in own
                     else self.count_subscribers(topic)) >= readers
-                   for topic, readers in recorder_readers(s.names for s in self.slots))
+                   for topic, readers in recorder_readers(s.names for s in self.slots)
+                   ) and self._recorder_on_every_topic()
+
+    def _recorder_on_every_topic(self) -> bool:
+        """The recorder reads every topic of the bag (`recorder_on_every_topic`)."""
+        names = recorded_topic_names(workers=len(self.slots))
+        return recorder_on_every_topic({topic: [info.node_name for info in
+                                                self.get_subscriptions_info_by_topic(topic)]
+                                        for topic in names})
 
     def _recording_ready(self, lockstep: bool, now: float) -> bool:
         """No bag, the recorder is there, or it was waited for `recorder_wait_s` in vain."""
@@ -440,7 +450,8 @@ class TrainerNode(Node):
             self.get_logger().info('the recorder was restarted: the next episode waits for it')
 
     def _recorder_back(self, waited: float) -> None:
-        if new_reader_on_each(self._old_readers, self._readers()):
+        if (new_reader_on_each(self._old_readers, self._readers())
+                and self._recorder_on_every_topic()):
             self.get_logger().info(f'the new recorder joined after {waited:.1f} s')
         elif waited > self.p['recorder_wait_s']:
             self.get_logger().warning(
