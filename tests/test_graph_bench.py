@@ -118,3 +118,18 @@ def test_graph_bench_times_two_workers_against_one_and_counts_each():
     assert result['workers_speedup'] == pytest.approx(
         result['workers_steps_per_s'] / result['one_worker_steps_per_s'], rel=0.01)
     assert {'cpu_plan', 'one_worker_cpu_plan', 'agent_horizon'} <= set(result)
+
+
+@pytest.mark.unit
+def test_the_ladder_reports_its_top_rung_as_training(monkeypatch, tmp_path):
+    from curla_trainer.ros import bench
+
+    rates = {'bare_0': 100.0, '0_learn': 96.0, '1_learn+files': 95.0,
+             '2_learn+files+tensorboard': 94.0, '3_learn+files+tensorboard+bag': 70.0,
+             'bare_4': 100.0}
+    monkeypatch.setattr(bench, '_time_graph', lambda params, d, *a: rates[d.name])
+    out = bench._bench_train(launch.load_yaml(launch.DEFAULT_PARAMS), tmp_path, 100, 10, {},
+                             'highway', 0, parts=True)
+    assert out['train_steps_per_s'] == 70.0 and out['train_ratio'] == 0.7
+    assert out['parts_ratio']['learn'] == 0.96
+    assert out['parts_ms_per_step']['bag'] == pytest.approx(1e3 / 70 - 1e3 / 94, abs=0.01)

@@ -105,7 +105,7 @@ def bench_graph(steps: int, track: str = DEFAULT_TRACK, traffic: int = 0, warmup
         inproc_a = _inprocess(steps // 2, weights, track, traffic)
         graph_rate = _time_graph(params, tmp / 'graph', steps, warmup, plan)
         inproc_b = _inprocess(steps - steps // 2, weights, track, traffic)
-    inproc = 2.0 / (1.0 / inproc_a + 1.0 / inproc_b)
+    inproc = statistics.harmonic_mean([inproc_a, inproc_b])
     return {
         'steps': steps, 'track': track, 'traffic': traffic,
         'graph_steps_per_s': round(graph_rate, 1), 'inprocess_steps_per_s': round(inproc, 1),
@@ -146,15 +146,13 @@ def ratios_to_bare(rates: Sequence[float], bares: Sequence[float]) -> list[float
     shared machine cancels to first order); with only two bares, every rate was timed
     between the two.
     """
-    def mean(a: float, b: float) -> float:
-        return 2.0 / (1.0 / a + 1.0 / b)
-
+    mean = statistics.harmonic_mean
     if len(bares) == 2:
-        return [rate / mean(*bares) for rate in rates]
+        return [rate / mean(bares) for rate in rates]
     if len(bares) != len(rates) + 1:
         raise ValueError(f'{len(rates)} timed rates need {len(rates) + 1} bare runs around '
                          f'them (or 2), got {len(bares)}')
-    return [rate / mean(a, b) for rate, a, b in zip(rates, bares, bares[1:], strict=False)]
+    return [rate / mean([a, b]) for rate, a, b in zip(rates, bares, bares[1:], strict=False)]
 
 
 def _bench_train(params: dict, tmp: Path, steps: int, warmup: int, plan: dict, track: str,
@@ -179,10 +177,11 @@ def _bench_train(params: dict, tmp: Path, steps: int, warmup: int, plan: dict, t
             bares.append(_time_graph(bare, tmp / f'bare_{i + 1}',
                                      steps - steps // 2 if last else steps, warmup, plan))
     ratios = ratios_to_bare(rates, bares)
-    bare_rate = len(bares) / sum(1.0 / b for b in bares)
+    bare_rate = statistics.harmonic_mean(bares)
     result = {
         'steps': steps, 'track': track, 'traffic': traffic,
-        'train_steps_per_s': round(float(statistics.median(rates)), 1),
+        # with the ladder, training is its top rung (every part on)
+        'train_steps_per_s': round(float(statistics.median(rates[-1:] if parts else rates)), 1),
         'bare_graph_steps_per_s': round(bare_rate, 1),
         'train_ratio': round(float(statistics.median(ratios[-1:] if parts else ratios)), 3),
         'target_train_ratio': 0.85,
@@ -263,7 +262,7 @@ def _bench_workers(params: dict, tmp: Path, steps: int, warmup: int, pin: bool, 
                         plans[workers])
     ones.append(sum(_time_rates(variants[1], tmp / 'one_1', steps - steps // 2, warmup,
                                 plans[1])))
-    one = len(ones) / sum(1.0 / r for r in ones)
+    one = statistics.harmonic_mean(ones)
     result = {
         'steps': steps, 'track': track, 'traffic': traffic, 'workers': workers,
         'workers_steps_per_s': round(sum(rates), 1),
