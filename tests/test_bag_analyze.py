@@ -50,17 +50,22 @@ def test_analyze_equals_live_records_every_field(run):
     assert killed.record.steps == 24 and len(killed.steps) == 25
 
 
+def _analyze_against(bag, records, path, *extra):
+    """Write `records` to metrics file `path`; `curla bag analyze BAG --compare path`."""
+    with MetricsWriter(path) as writer:
+        for record in records:
+            writer.write(record)
+    return subprocess.run(
+        [sys.executable, '-m', 'curla_trainer.cli', 'bag', 'analyze', str(bag), *extra,
+         '--compare', str(path)], capture_output=True, text=True)
+
+
 @pytest.mark.unit
 def test_analyze_equals_metrics_csv_round_trip(run, tmp_path):
     # the live side writes metrics.csv; `curla bag analyze --compare` must agree with it
     bag, _, live = run
-    with MetricsWriter(tmp_path / 'metrics.csv') as writer:
-        for record in live:
-            writer.write(record)
-    out = subprocess.run(
-        [sys.executable, '-m', 'curla_trainer.cli', 'bag', 'analyze', str(bag), '--json',
-         '--compare', str(tmp_path / 'metrics.csv'), '--out', str(tmp_path / 'an')],
-        capture_output=True, text=True)
+    out = _analyze_against(bag, live, tmp_path / 'metrics.csv', '--json',
+                           '--out', str(tmp_path / 'an'))
     assert out.returncode == 0, out.stderr
     assert 'compared 3 episodes' in out.stderr and ': 0 differ' in out.stderr
     rows = json.loads(out.stdout)
@@ -167,22 +172,12 @@ def test_a_bag_of_two_workers_gives_each_workers_records_merged_as_metrics_csv(t
     killed = analyses[len(done):]
     assert [(a.record.worker, a.complete, len(a.steps)) for a in killed] == [
         (0, False, 25), (1, False, 25)]
-    with MetricsWriter(tmp_path / 'metrics.csv') as writer:
-        for record in live:
-            writer.write(record)
-    out = subprocess.run(
-        [sys.executable, '-m', 'curla_trainer.cli', 'bag', 'analyze', str(bag), '--compare',
-         str(tmp_path / 'metrics.csv')], capture_output=True, text=True)
+    out = _analyze_against(bag, live, tmp_path / 'metrics.csv')
     assert out.returncode == 0, out.stderr
     assert 'compared 6 episodes' in out.stderr and ': 0 differ' in out.stderr
     assert out.stdout.splitlines()[0].split()[:2] == ['ep', 'w']   # a worker column
     # a row of the wrong worker is a mismatch
     swapped = [dataclasses.replace(r, worker=1 - r.worker) if r.episode == 3 else r
                for r in live]
-    with MetricsWriter(tmp_path / 'swapped.csv') as writer:
-        for record in swapped:
-            writer.write(record)
-    out = subprocess.run(
-        [sys.executable, '-m', 'curla_trainer.cli', 'bag', 'analyze', str(bag), '--compare',
-         str(tmp_path / 'swapped.csv')], capture_output=True, text=True)
+    out = _analyze_against(bag, swapped, tmp_path / 'swapped.csv')
     assert out.returncode == 1 and 'episode 3 differs' in out.stderr and 'worker' in out.stderr

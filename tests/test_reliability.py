@@ -221,6 +221,23 @@ def _wait_for_episodes(run_dir, n: int, timeout: float) -> None:
     raise AssertionError(f'{metrics}: fewer than {n} episodes after {timeout} s')
 
 
+def _kill_during_run(tmp_path, run: str, module: str, episodes: int, timeout: float,
+                     *train_args) -> tuple[str, object]:
+    """`curla train --run run`; SIGKILL node `module` after `episodes` episodes; the run
+    must still end with exit 0. Returns (its output, its run directory)."""
+    proc = _train(tmp_path, run, *train_args)
+    run_dir = tmp_path / 'runs' / run
+    try:
+        _wait_for_episodes(run_dir, episodes, timeout=timeout)
+        _kill_node(run_dir, module)
+        out, _ = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, out
+    return out, run_dir
+
+
 @pytest.mark.graph
 def test_sigterm_stops_the_graph_and_leaves_a_readable_bag(tmp_path):
     from curla_trainer.bag.analyze import analyze_bag
@@ -252,16 +269,8 @@ def test_a_killed_recorder_is_restarted_and_the_run_goes_on(tmp_path):
     from curla_trainer.bag.analyze import analyze_bag, compare_records
     from curla_trainer.metrics import read_records
 
-    proc = _train(tmp_path, 'rec', '--total-steps', '400', '--max-episode-steps', '40')
-    run_dir = tmp_path / 'runs' / 'rec'
-    try:
-        _wait_for_episodes(run_dir, 2, timeout=120)
-        _kill_node(run_dir, 'recorder_node')
-        out, _ = proc.communicate(timeout=240)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 0, out
+    out, run_dir = _kill_during_run(tmp_path, 'rec', 'recorder_node', 2, 120,
+                                    '--total-steps', '400', '--max-episode-steps', '40')
     assert 'recorder restart 1 of at most 3' in out
     restarts = json.loads((run_dir / 'restarts.json').read_text())
     assert [(r['node'], r['action']) for r in restarts] == [('curla_recorder', 'restarted')]
@@ -284,18 +293,24 @@ def test_a_killed_recorder_is_restarted_and_the_run_goes_on(tmp_path):
         assert compare_records(record, records[episode]) == {}
 
 
+class _DeadRecorder:
+    """What RecorderRestarts.died reads of a recorder process that was SIGKILLed."""
+
+    name = 'curla_recorder'
+    proc = type('P', (), {'returncode': -9})()
+
+    def __init__(self, tmp_path):
+        self.log_path = str(tmp_path / 'curla_recorder.log')
+
+    def last_lines(self):
+        return ['Killed']
+
+
 @pytest.mark.unit
 def test_recorder_restarts_are_bounded_then_the_run_goes_on_without_a_bag(tmp_path, capsys):
-    class Dead:
-        name, log_path = 'curla_recorder', str(tmp_path / 'curla_recorder.log')
-        proc = type('P', (), {'returncode': -9})()
-
-        def last_lines(self):
-            return ['Killed']
-
     restarts = [{'node': 'curla_agent'}]
     policy = launch.RecorderRestarts(tmp_path, restarts, limit=2)
-    assert [policy.died(Dead()) for _ in range(3)] == [True, True, False]
+    assert [policy.died(_DeadRecorder(tmp_path)) for _ in range(3)] == [True, True, False]
     err = capsys.readouterr().err
     assert 'recorder restart 2 of at most 2' in err
     assert 'the run goes on WITHOUT recording its bag' in err
@@ -309,17 +324,9 @@ def test_a_killed_node_restarts_the_graph_from_the_checkpoint(tmp_path):
     from curla_trainer.bag.analyze import analyze_bag, compare_records
     from curla_trainer.metrics import read_records
 
-    proc = _train(tmp_path, 'rst', '--total-steps', '900', '--max-episode-steps', '30')
-    run_dir = tmp_path / 'runs' / 'rst'
-    try:
-        # checkpoint_every is 10 episodes: kill the agent after the first checkpoint
-        _wait_for_episodes(run_dir, 12, timeout=180)
-        _kill_node(run_dir, 'agent_node')
-        out, _ = proc.communicate(timeout=240)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 0, out
+    # checkpoint_every is 10 episodes: kill the agent after the first checkpoint
+    out, run_dir = _kill_during_run(tmp_path, 'rst', 'agent_node', 12, 180,
+                                    '--total-steps', '900', '--max-episode-steps', '30')
     assert 'restart 1 of at most 3' in out
     restarts = json.loads((run_dir / 'restarts.json').read_text())
     assert [r['node'] for r in restarts] == ['curla_agent']
@@ -395,18 +402,11 @@ def test_the_trainer_reads_recorder_restarts_and_tells_a_new_recorder(tmp_path):
 
     assert recorder_restarts(tmp_path) == 0   # no file yet
 
-    class Dead:
-        name, log_path = 'curla_recorder', str(tmp_path / 'curla_recorder.log')
-        proc = type('P', (), {'returncode': -9})()
-
-        def last_lines(self):
-            return []
-
     restarts = [{'node': 'curla_agent', 'action': 'restarted'}]  # a graph restart
     watcher = RecorderRestarts(tmp_path, restarts, limit=1)
-    watcher.died(Dead())
+    watcher.died(_DeadRecorder(tmp_path))
     assert recorder_restarts(tmp_path) == 1
-    watcher.died(Dead())                      # past the limit: recording stopped
+    watcher.died(_DeadRecorder(tmp_path))     # past the limit: recording stopped
     assert recorder_restarts(tmp_path) == 1
     # The dead recorder's readers linger: only a GID that was not there counts.
     before = {'/odom': frozenset({b'old'}), '/image': frozenset({b'enc', b'old'})}
