@@ -269,14 +269,15 @@ def test_a_killed_recorder_is_restarted_and_the_run_goes_on(tmp_path):
     from curla_trainer.bag.analyze import analyze_bag, compare_records
     from curla_trainer.metrics import read_records
 
+    # 25 episodes of 40 steps: on a fast machine a dozen run after the kill.
     out, run_dir = _kill_during_run(tmp_path, 'rec', 'recorder_node', 2, 120,
-                                    '--total-steps', '400', '--max-episode-steps', '40')
+                                    '--total-steps', '1000', '--max-episode-steps', '40')
     assert 'recorder restart 1 of at most 3' in out
     restarts = json.loads((run_dir / 'restarts.json').read_text())
     assert [(r['node'], r['action']) for r in restarts] == [('curla_recorder', 'restarted')]
     records = read_records(run_dir / 'metrics.csv')
     assert [r.episode for r in records] == list(range(len(records)))
-    assert records[-1].total_steps == 400            # the lockstep nodes never stopped
+    assert records[-1].total_steps == 1000           # the lockstep nodes never stopped
     bag = tmp_path / 'bags' / 'rec'
     assert sorted(p.name for p in bag.glob('*.mcap')) == ['rec_0.mcap', 'rec_1.mcap']
     analyses, warnings = analyze_bag(bag)

@@ -25,9 +25,9 @@ the recorder, which takes what is still queued and finalizes the bag.
 A recorder that died is started again by the launcher, which lists the restart in the
 run's restarts.json before it starts the new process. The node reads that file on its
 watchdog tick; the episode under way goes on (the bag misses its end), and the next one
-waits for the new recorder: until each recorded topic has a reader it did not have when
-the restart was listed (the dead recorder's readers linger in the graph for ~20 s, so
-counting readers would not do), at most `recorder_wait_s`.
+waits for the new recorder: until every topic of the bag has a reader of the recorder's
+that it did not have when the restart was listed (the dead recorder's readers linger in
+the graph for ~20 s, so counting readers would not do), at most `recorder_wait_s`.
 
 Workers (`workers` > 1): one episode loop per worker, each on that worker's topics, reset
 service and sim (under /w<k>, `topics.worker_namespace`), with its own phase, status
@@ -73,6 +73,7 @@ from curla_trainer.episode import Termination
 from curla_trainer.errors import ConfigError
 from curla_trainer.launch import recorder_restarts
 from curla_trainer.ros.trainer_workers import (
+    RECORDER_NODE,
     Checkpoints,
     Phase,
     Slot,
@@ -437,9 +438,11 @@ class TrainerNode(Node):
             return self._recorder_restarts
 
     def _readers(self) -> dict[str, frozenset]:
+        """The GIDs of the recorder's readers on every topic of the bag."""
         return {topic: frozenset(bytes(info.endpoint_gid) for info in
-                                 self.get_subscriptions_info_by_topic(topic))
-                for topic, _ in recorder_readers(s.names for s in self.slots)}
+                                 self.get_subscriptions_info_by_topic(topic)
+                                 if info.node_name == RECORDER_NODE)
+                for topic in recorded_topic_names(workers=len(self.slots))}
 
     def _watch_recorder(self) -> None:
         """Note a recorder restart listed since the last tick: the next episode waits."""
@@ -450,8 +453,7 @@ class TrainerNode(Node):
             self.get_logger().info('the recorder was restarted: the next episode waits for it')
 
     def _recorder_back(self, waited: float) -> None:
-        if (new_reader_on_each(self._old_readers, self._readers())
-                and self._recorder_on_every_topic()):
+        if new_reader_on_each(self._old_readers, self._readers()):
             self.get_logger().info(f'the new recorder joined after {waited:.1f} s')
         elif waited > self.p['recorder_wait_s']:
             self.get_logger().warning(

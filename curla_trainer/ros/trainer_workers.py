@@ -71,7 +71,7 @@ def recorder_readers(workers) -> list[tuple[str, int]]:
     topics (`curla_trainer.bag.policy.recorded_topic_names`): it is the only reader of a
     worker's odom and of the episode summaries, and one more of its reward (besides the
     agent) and its image (besides the encoder). A recorder that follows one worker only
-    is not ready. The same topics tell a restarted recorder by its new readers.
+    is not ready.
     """
     return [(topics.EPISODE, 1)] + [(topic, readers) for names in workers for topic, readers
                                     in ((names.reward, 2), (names.odom, 1), (names.image, 2))]
