@@ -134,18 +134,18 @@ def exit_logger(node):
     return rclpy.logging.get_logger(f'{node.get_logger().name}.exit')
 
 
-def make_executor():
-    """The executor every CuRLA node spins: SingleThreadedExecutor by default.
+def make_executor(serves: bool = True):
+    """The executor a CuRLA node spins: SingleThreadedExecutor for a node that serves.
 
     Never MultiThreadedExecutor (far slower on chained callbacks: README, "Executors").
     EventsExecutor is faster on topics, but on this rclpy build a service it serves never
-    answers (seen with std_srvs/Trigger and the parameter services), and our nodes serve
-    both.
-    CURLA_EXECUTOR=events selects it anyway, for experiments on topic-only nodes.
+    answers (seen with std_srvs/Trigger and the parameter services), so it is only for a
+    node that serves nothing (`serves=False`: the recorder, created without parameter
+    services). CURLA_EXECUTOR=events selects it for every node, for experiments.
     """
     import os
 
-    if os.environ.get('CURLA_EXECUTOR') == 'events':
+    if not serves or os.environ.get('CURLA_EXECUTOR') == 'events':
         from rclpy.experimental import EventsExecutor
 
         return EventsExecutor()

@@ -3,7 +3,11 @@
 rosbag2's design: the recorder is one more reader of the graph's topics, so recording costs
 the lockstep nodes nothing but one more delivery per message (in-process, its executor
 wake-ups for the ten or so recorded messages a step would be the trainer's, and the trainer
-is on the lockstep path). A thin node around `curla_trainer.ros.recorder.BagRecorder`;
+is on the lockstep path). Those wake-ups still take CPU the lockstep nodes share: on
+rclpy's SingleThreadedExecutor two thirds of the recorder's CPU went to the executor's
+own Python (rebuilding its wait set for every message), so it spins the EventsExecutor,
+which serves no services here and the recorder has none (bench/README.md, "The recorder's
+executor"). A thin node around `curla_trainer.ros.recorder.BagRecorder`;
 which camera frames are kept is decided by `curla_trainer.bag.recording` from the status of
 each frame's own stamp, so the recorder needs no word from the trainer about the episode.
 With several rollout workers (`workers`) it records every worker's topics, under /w<k>,
@@ -95,7 +99,9 @@ class RecorderNode(Node):
     """Draining ends once nothing arrived for this long."""
 
     def __init__(self, **kwargs):
-        super().__init__('curla_recorder', **kwargs)
+        # No parameter services: the node spins the EventsExecutor, which serves nothing
+        # on this rclpy (`make_executor`); its parameters are read-only anyway.
+        super().__init__('curla_recorder', start_parameter_services=False, **kwargs)
         self.p = p = declare_config(self, RecorderParams, read_only=True)
         problem = seconds_problem('drain_s', p['drain_s'])
         if problem:
@@ -158,7 +164,7 @@ def main(args=None) -> None:
     try:
         node = RecorderNode()
         if node.recorder is not None:
-            executor = make_executor()
+            executor = make_executor(serves=False)
             executor.add_node(node)
             while not stop and rclpy.ok():
                 executor.spin_once(timeout_sec=0.2)
