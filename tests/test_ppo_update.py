@@ -510,3 +510,27 @@ def test_bound_coef_needs_the_linear_mean():
         dataclasses.replace(TINY, bound_coef=0.1)
     with pytest.raises(ConfigError, match='bound_coef must be >= 0'):
         dataclasses.replace(TINY, action_distribution='linear', bound_coef=-1.0)
+
+
+@pytest.mark.unit
+def test_annealed_learning_rate_falls_linearly_to_zero_and_stays():
+    from curla_agent.ppo.learner import learning_rate
+
+    cfg = dataclasses.replace(TINY, lr=1e-3, lr_anneal_steps=64)
+    assert [learning_rate(cfg, n) for n in (0, 16, 48, 64, 100)] == pytest.approx(
+        [1e-3, 7.5e-4, 2.5e-4, 0.0, 0.0])
+    assert learning_rate(TINY, 10**6) == TINY.lr            # 0 = constant (Table 2)
+    # The update runs at the rate of the transitions seen so far: after 64 the weights stay.
+    learner = PPOLearner(cfg)
+    rates = []
+    for _ in range(5):
+        last = fill(learner)
+        before = [p.detach().clone() for p in learner.model.parameters()]
+        learner.update(last)
+        rates.append(learner.optimizer.param_groups[0]['lr'])
+        moved = any(not torch.equal(a, b) for a, b in
+                    zip(before, learner.model.parameters(), strict=True))
+        assert moved == (rates[-1] > 0), rates
+    assert rates == pytest.approx([7.5e-4, 5e-4, 2.5e-4, 0.0, 0.0])
+    with pytest.raises(ConfigError, match='lr_anneal_steps must be >= 0'):
+        dataclasses.replace(TINY, lr_anneal_steps=-1)

@@ -61,6 +61,10 @@ class PPOConfig:
     """Value loss scale alpha (Table 2)."""
     lr: float = 1e-4
     """Adam learning rate (Table 2)."""
+    lr_anneal_steps: int = 0
+    """> 0: the learning rate falls linearly from `lr` to 0 over this many transitions
+    (the learner's n_transitions at each update; CleanRL's anneal_lr, SB3's linear
+    schedule over a run's budget) and stays at 0 after; 0 = constant, as in Table 2."""
     clip_eps: float = 0.2
     """PPO-Clip parameter epsilon (Table 2, eq 11)."""
     horizon: int = 128
@@ -134,6 +138,8 @@ class PPOConfig:
              f'gae_lambda must be in [0, 1], got {self.gae_lambda}'),
             (self.clip_eps > 0.0, f'clip_eps must be > 0, got {self.clip_eps}'),
             (self.lr > 0.0, f'lr must be > 0, got {self.lr}'),
+            (self.lr_anneal_steps >= 0,
+             f'lr_anneal_steps must be >= 0 (0 = constant), got {self.lr_anneal_steps}'),
             (self.initial_std > 0.0, f'initial_std must be > 0, got {self.initial_std}'),
             (self.entropy_coef >= 0.0, f'entropy_coef must be >= 0, got {self.entropy_coef}'),
             (self.value_coef >= 0.0, f'value_coef must be >= 0, got {self.value_coef}'),

@@ -232,6 +232,9 @@ class PPOLearner:
             advantages=torch.from_numpy(advantages.astype(np.float32)),
             returns=torch.from_numpy(returns.astype(np.float32)),
         )
+        lr = learning_rate(self.config, self.n_transitions)
+        for group in self.optimizer.param_groups:
+            group['lr'] = lr
         metrics = ppo_update(self.model, self.optimizer, rollout, self.config, self.generator)
         self.n_updates += 1
         with torch.no_grad():
@@ -317,6 +320,13 @@ class PPOLearner:
 def tuple_if_list(value):
     """Normalize list/tuple config values so a round trip compares equal."""
     return tuple(value) if isinstance(value, list | tuple) else value
+
+
+def learning_rate(config: PPOConfig, n_transitions: int) -> float:
+    """The learning rate of an update after `n_transitions` (`PPOConfig.lr_anneal_steps`)."""
+    if config.lr_anneal_steps <= 0:
+        return config.lr
+    return config.lr * max(0.0, 1.0 - n_transitions / config.lr_anneal_steps)
 
 
 def per_parameter_optimizer_state(state: dict, params: list[torch.Tensor]) -> dict:
