@@ -31,3 +31,9 @@ sb3boundstd:
   # training, the mean itself must reach the working throttle.
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 initial_std: 0.2}
+sb3clipanneal:
+  # sb3boundclip with the learning rate annealed linearly to 0 over the 150k-step budget
+  # (CleanRL's anneal_lr): sb3boundclip seeds 1 and 2 reached 3-lap evaluations at 79k and
+  # 46k steps and fell to 1.28 laps and a parked car after them.
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5, lr_anneal_steps: 150000}
