@@ -53,6 +53,7 @@ from curla_sim.ros.convert import control_msg
 from curla_sim.ros.drops import DropCounter, Rejected, reward_values, status_values, warn_drop
 from curla_sim.ros.join import StampJoin
 from curla_sim.ros.params import config_from_node, declare_config
+from curla_sim.ros.topics import parse_workers
 
 MEASUREMENTS = ('steer', 'throttle', 'speed_mps')
 CHECKPOINT_NAME = 'agent.pt'
@@ -97,7 +98,9 @@ class AgentNodeParams:
     """With several workers: the workers that have no episode now, comma-separated (the
     trainer sets it: its budget is promised to the episodes in flight). Held workers do
     not wait for them: once every worker the update waits for is idle it runs at once,
-    as the in-process loop's release, not after hold_timeout_s."""
+    as the in-process loop's release, not after hold_timeout_s. A lost remote worker is
+    idle too; one that leaves the list has its step join reset (a rejoining worker's new
+    sim starts its clock at 0 again)."""
     eval_round: int = -1
     """With several workers: the evaluation round worker 0's EVAL belongs to (the trainer
     sets it with `mode`); a new value takes a new snapshot of the policy, as a round
@@ -105,15 +108,6 @@ class AgentNodeParams:
 
     def __post_init__(self):
         coerce_fields(self)
-
-
-def parse_workers(text: str) -> frozenset[int]:
-    """The worker numbers of a comma-separated list ('' = none); ValueError if malformed."""
-    try:
-        return frozenset(int(part) for part in str(text).split(',') if part.strip())
-    except ValueError:
-        raise ValueError(f'idle_workers must be comma-separated worker numbers, '
-                         f'got {text!r}') from None
 
 
 class _WorkerIO:
@@ -363,6 +357,12 @@ class AgentNode(Node):
                 if problem:
                     return SetParametersResult(successful=False, reason=problem)
         if idle is not None:
+            for k in self._idle - idle:
+                if k < len(self.workers):
+                    # Back from idle: a remote worker that rejoins runs a new sim whose
+                    # clock starts again at 0; stamps before its first are not stale.
+                    self.workers[k].join.reset()
+                    self.workers[k].expect_step = None
             self._idle = idle
         for param in params:
             if param.name == 'reward_timeout_s':

@@ -37,6 +37,18 @@ def worker_namespace(worker: int, workers: int) -> str:
     return '' if int(workers) == 1 else f'/w{int(worker)}'
 
 
+def parse_workers(text: str, name: str = 'idle_workers') -> frozenset[int]:
+    """The worker numbers of a comma-separated list ('' = none); ValueError if malformed.
+
+    `name` is the parameter or option the list came from, for the error.
+    """
+    try:
+        return frozenset(int(part) for part in str(text).split(',') if part.strip())
+    except ValueError:
+        raise ValueError(f'{name} must be comma-separated worker numbers, '
+                         f'got {text!r}') from None
+
+
 @functools.cache
 def worker_topic(name: str) -> tuple[int | None, str]:
     """(worker, per-worker name) of a topic or service; `scoped`'s inverse.
