@@ -378,14 +378,16 @@ class TrainerCore:
         return StepDecision(reward, outcome.done, record, truncated)
 
     def abort(self, reason: Termination = Termination.ABORTED,
-              worker: int = 0) -> EpisodeRecord | None:
+              worker: int = 0, empty: bool = False) -> EpisodeRecord | None:
         """End `worker`'s episode from outside (a stalled loop, Ctrl-C); returns its record.
 
-        None when it has no state yet (nothing to record: it stays begun, to be begun
-        again) or is not running.
+        None when it is not running, or has no state yet (nothing to record: it stays
+        begun, to be begun again), unless `empty`: then that one ends too, with a record
+        of no steps (its worker is gone, and a begun number must end in a row, or
+        metrics.csv would have a hole).
         """
         ep = self._episodes.get(worker)
-        if ep is None or ep.tracker.done or ep.step == 0:
+        if ep is None or ep.tracker.done or (ep.step == 0 and not empty):
             return None
         ep.tracker.abort(reason)
         return self._finish(ep)

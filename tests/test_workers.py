@@ -387,6 +387,28 @@ def test_a_record_summary_and_abort_are_per_worker():
 
 
 @pytest.mark.unit
+def test_a_lost_workers_episode_ends_even_without_a_state_and_the_others_train_the_budget():
+    # A remote worker lost between its reset and its first state: its begun episode must
+    # end in a row (no hole in the numbers), and the run must finish on worker 0 alone.
+    core = TrainerCore(core_config(2, total_steps=100, eval_every=0), LAP_M)
+    loops = FakeLoops(core)
+    loops.start(0)
+    loops.start(1)
+    for _ in range(5):
+        loops.step(0)
+    assert core.abort(worker=1) is None              # no state: it would stay begun
+    lost = core.abort(worker=1, empty=True)
+    del loops.k[1]
+    assert (lost.episode, lost.worker, lost.steps, lost.termination) == (
+        1, 1, 0, Termination.ABORTED)
+    records = [lost] + loops.run(order=[0])
+    assert core.finished
+    assert sorted(r.episode for r in records) == list(range(len(records)))
+    assert sum(r.steps for r in records) == 100 == core.curriculum.state.train_steps
+    assert {r.worker for r in records[1:]} == {0}
+
+
+@pytest.mark.unit
 def test_checkpoints_count_the_finished_episodes_of_every_worker(tmp_path):
     core = TrainerCore(core_config(2, total_steps=200, eval_every=0), LAP_M, tmp_path)
     loops = FakeLoops(core)
