@@ -4,15 +4,20 @@ import pytest
 
 from curla_trainer.curriculum import Curriculum, CurriculumConfig
 from curla_trainer.ros.trainer_workers import (
+    PROBE_EVERY_S,
     Checkpoints,
+    Notice,
     Phase,
     Slot,
     Watch,
     agent_parameters,
     idle_workers,
+    probe_due,
     recorder_readers,
     sim_parameters,
+    waiting_line,
     watch,
+    without_episode,
     worker_names,
 )
 
@@ -126,3 +131,68 @@ def test_the_recorder_must_read_every_topic_of_the_bag():
     seen['/vehicle/control'].append(RECORDER_NODE)
     assert recorder_on_every_topic(seen)
     assert not recorder_on_every_topic({**seen, '/clock': []})
+
+
+def test_a_silent_remote_worker_is_lost_in_any_phase_that_waits_on_it_and_a_local_one_never():
+    slot = Slot(worker_names(1, 2))
+    slot.set_phase(Phase.IDLE, now=0.0)
+    slot.set_phase(Phase.CONFIGURING, now=100.0)     # asked again after a pause: silent since
+    assert slot.heard == 100.0
+    assert watch(slot, 109.9, 10.0, remote=True) is None
+    assert watch(slot, 110.1, 10.0, remote=True) is Watch.LOSE
+    assert watch(slot, 110.1, 10.0) is Watch.RECONFIGURE   # local: asked again, as before
+    # Resets asked again do not count as the worker's life: only an answer does.
+    slot.set_phase(Phase.RESETTING, now=103.0)
+    slot.set_phase(Phase.RESETTING, now=106.0)
+    assert watch(slot, 110.1, 10.0, remote=True) is Watch.LOSE
+    assert watch(slot, 110.1, 10.0) is Watch.RESET_AGAIN
+    slot.hear(108.0)                                  # the reset replied
+    slot.set_phase(Phase.RUNNING, now=108.0)
+    slot.steps, slot.last_status = 30, 108.0
+    assert watch(slot, 117.9, 10.0, remote=True) is None
+    assert watch(slot, 118.1, 10.0, remote=True) is Watch.LOSE   # not ABORT: it is gone
+    assert watch(slot, 118.1, 10.0) is Watch.ABORT
+    # Checkpointing or waiting for the recorder is not its silence, and resumes it anew.
+    slot.set_phase(Phase.CHECKPOINTING, now=118.0)
+    assert watch(slot, 500.0, 10.0, remote=True) is None
+    slot.set_phase(Phase.CONFIGURING, now=500.0)
+    assert watch(slot, 505.0, 10.0, remote=True) is None
+    slot.set_phase(Phase.LOST, now=520.0)
+    assert watch(slot, 1e6, 10.0, remote=True) is None    # lost: nothing more to do
+
+
+def test_lost_workers_are_idle_to_the_agent_and_the_run_ends_when_none_has_an_episode():
+    slots = [Slot(worker_names(k, 3)) for k in range(3)]
+    slots[2].set_phase(Phase.LOST)
+    assert idle_workers(slots) == '2' and not without_episode(slots)
+    slots[1].set_phase(Phase.IDLE)
+    assert idle_workers(slots) == '1,2' and not without_episode(slots)
+    slots[0].set_phase(Phase.IDLE)
+    assert without_episode(slots)
+
+
+def test_a_lost_worker_is_asked_whether_it_is_back_only_while_its_nodes_are_in_the_graph():
+    slot = Slot(worker_names(1, 2))
+    assert not probe_due(slot, True, 0.0)             # not lost
+    slot.set_phase(Phase.LOST, now=10.0)
+    assert not probe_due(slot, False, 10.0)           # nothing of it in the graph
+    assert probe_due(slot, True, 10.0)
+    slot.probed = 10.0
+    assert not probe_due(slot, True, 10.0 + PROBE_EVERY_S - 0.1)
+    assert probe_due(slot, True, 10.0 + PROBE_EVERY_S)
+    slot.set_phase(Phase.IDLE, now=20.0)              # back
+    slot.set_phase(Phase.LOST, now=30.0)              # and lost again: asked at once
+    assert slot.probed is None and probe_due(slot, True, 30.0)
+
+
+def test_the_start_says_which_workers_it_waits_for_and_says_it_again_every_10_s():
+    names = [worker_names(k, 3) for k in range(3)]
+    assert waiting_line([1], {1}, names) == (
+        'waiting for remote worker /w1 (start it with the `curla worker` command '
+        '`curla train` printed)')
+    assert waiting_line([0, 1, 2], {1, 2}, names) == (
+        'waiting for remote workers /w1, /w2 (start them with the `curla worker` command '
+        '`curla train` printed) and local worker /w0')
+    notice = Notice(every_s=10.0)
+    assert notice.due('a', 0.0) and not notice.due('a', 9.9) and notice.due('a', 10.0)
+    assert notice.due('b', 10.5)                      # a new line at once

@@ -13,6 +13,16 @@ on worker 0, the agent's mode, then resets. A worker the core has no plan for wa
 (`Phase.IDLE`) until another worker's episode ends, and the agent is told (`idle_workers`)
 so that the workers it holds for the update do not wait for an idle one (WorkerLoop's
 release of held workers). Evaluation runs on worker 0 only.
+
+Remote workers (`remote_workers`: started on another host with `curla worker`, not by the
+launcher, which restarts the graph only for a node of its own that died): one whose loop
+is silent `stall_timeout_s` is lost (`Phase.LOST`, `Watch.LOSE`); its episode ends as
+aborted (also one that had no state yet, so no number stays begun), the agent is told as
+of an idle one, and the run goes on with the others. While it is lost the trainer asks it
+now and then whether it is back (`probe_due`: a parameter request to its sim, which a
+dead node's endpoints lingering in the graph never answer); once it answers, it rejoins
+with the next plan. A remote worker's silence is not a reason to restart the graph, and
+worker 0, which evaluates, is never remote.
 """
 
 import time
@@ -34,6 +44,9 @@ class Phase(Enum):
     IDLE = 'idle'
     """No plan for this worker now (the budget is promised to the episodes in flight, or a
     round is owed to worker 0): it waits for another worker's episode to end."""
+    LOST = 'lost'
+    """A remote worker that went silent: no episode, not waited for, asked now and then
+    whether it is back (`probe_due`)."""
     FINISHING = 'finishing'
     FINISHED = 'finished'
 
@@ -79,6 +92,8 @@ def recorder_readers(workers) -> list[tuple[str, int]]:
 
 RECORDER_NODE = 'curla_recorder'
 """The recorder node's name (curla_trainer.ros.recorder_node)."""
+ENCODER_NODE = 'curla_encoder'
+"""A worker's encoder node's name (its sim's is the trainer's `sim_node`)."""
 
 
 def recorder_on_every_topic(readers: dict[str, list[str]], recorder: str = RECORDER_NODE) -> bool:
@@ -136,16 +151,46 @@ class Slot:
     """States answered in the episode."""
     wall: float = field(default_factory=time.monotonic)
     """When the episode's reset replied (its steps/s)."""
+    heard: float = field(default_factory=time.monotonic)
+    """When the worker last answered anything (a configuration, a reset, a status), or when
+    the trainer began asking it after a pause (`ASKING`): its silence is measured from here."""
+    probed: float | None = None
+    """Lost: when it was last asked whether it is back (None: not since it was lost)."""
 
     def set_phase(self, phase: Phase, now: float | None = None) -> None:
-        """Enter `phase` (now, or at monotonic `now`)."""
-        self.phase = phase
-        self.since = time.monotonic() if now is None else now
+        """Enter `phase` (now, or at monotonic `now`).
+
+        Entering a phase that waits on the worker from one that does not starts its
+        silence anew: time spent checkpointing or waiting for the recorder is not its own.
+        """
+        now = time.monotonic() if now is None else now
+        if phase in ASKING and self.phase not in ASKING:
+            self.heard = now
+        if phase is Phase.LOST:
+            self.probed = None
+        self.phase, self.since = phase, now
+
+    def hear(self, now: float | None = None) -> None:
+        """The worker answered (at monotonic `now`)."""
+        self.heard = time.monotonic() if now is None else now
+
+
+ASKING = (Phase.CONFIGURING, Phase.RESETTING, Phase.RUNNING)
+"""The phases that wait on the worker's nodes (a remote one silent in them is lost)."""
 
 
 def idle_workers(slots) -> str:
-    """The agent's `idle_workers` value: the idle slots' workers, comma-separated."""
-    return ','.join(str(k) for k, slot in enumerate(slots) if slot.phase is Phase.IDLE)
+    """The agent's `idle_workers` value: the idle and lost slots' workers, comma-separated.
+
+    Neither has an episode, so a worker held for the update must not wait for them.
+    """
+    return ','.join(str(k) for k, slot in enumerate(slots)
+                    if slot.phase in (Phase.IDLE, Phase.LOST))
+
+
+def without_episode(slots) -> bool:
+    """No worker has an episode, nor gets one by waiting (every one idle or lost): the end."""
+    return all(slot.phase in (Phase.IDLE, Phase.LOST) for slot in slots)
 
 
 class Watch(Enum):
@@ -155,6 +200,7 @@ class Watch(Enum):
     RESTART = 'no answer to step 0 within 2 s; restarting the episode'
     ABORT = 'lockstep stalled; aborting the episode'
     RECONFIGURE = 'episode configuration unanswered for 10 s; retrying'
+    LOSE = 'remote worker silent; going on without it until it is back'
 
 
 RESET_WAIT_S = 3.0
@@ -162,16 +208,22 @@ STEP0_WAIT_S = 2.0
 CONFIGURE_WAIT_S = 10.0
 
 
-def watch(slot: Slot, now: float, stall_timeout_s: float) -> Watch | None:
+def watch(slot: Slot, now: float, stall_timeout_s: float,
+          remote: bool = False) -> Watch | None:
     """The watchdog's action for `slot` at monotonic `now`, or None (all is well).
 
     A reset whose first observation got lost is asked again; an episode with only step 0
     answered (a node missed it while its subscription was still matching; nothing learned
     from it yet) is started again; a running episode silent `stall_timeout_s` is aborted;
-    an unanswered configuration is sent again.
+    an unanswered configuration is sent again. A `remote` worker that answered nothing for
+    `stall_timeout_s` in any phase that waits on it (resets and configurations asked again
+    included) is lost instead: the launcher cannot restart it, so asking on would stall
+    the run where the others can go on.
     """
     waited = now - slot.since
     quiet = now - slot.last_status
+    if remote and slot.phase in ASKING and now - slot.heard > stall_timeout_s:
+        return Watch.LOSE
     if slot.phase is Phase.RESETTING and waited > RESET_WAIT_S:
         return Watch.RESET_AGAIN
     if slot.phase is Phase.RUNNING and slot.steps == 1 and quiet > STEP0_WAIT_S:
@@ -181,6 +233,56 @@ def watch(slot: Slot, now: float, stall_timeout_s: float) -> Watch | None:
     if slot.phase is Phase.CONFIGURING and waited > CONFIGURE_WAIT_S:
         return Watch.RECONFIGURE
     return None
+
+
+PROBE_EVERY_S = 2.0
+"""A lost worker is asked whether it is back at most this often."""
+
+
+def probe_due(slot: Slot, present: bool, now: float) -> bool:
+    """Whether to ask lost `slot` now if it is back.
+
+    Yes when its nodes are `present` in the graph (they may be a dead process's, lingering
+    until their lease ends: hence the question) and it was not asked in the last
+    PROBE_EVERY_S.
+    """
+    return (slot.phase is Phase.LOST and present
+            and (slot.probed is None or now - slot.probed >= PROBE_EVERY_S))
+
+
+def waiting_line(missing, remote, names) -> str:
+    """The start's progress line for the workers whose nodes are not in the graph yet.
+
+    `missing` are worker numbers, `remote` the remote ones, `names` every worker's
+    WorkerNames: 'waiting for remote worker /w1 (start it with the `curla worker` command
+    `curla train` printed)'.
+    """
+    far = [names[k].namespace for k in missing if k in remote]
+    near = [names[k].namespace or 'the sim and encoder' for k in missing if k not in remote]
+    parts = []
+    if far:
+        parts.append(f'remote worker{"s" if len(far) > 1 else ""} {", ".join(far)} (start '
+                     f'{"them" if len(far) > 1 else "it"} with the `curla worker` command '
+                     '`curla train` printed)')
+    if near:
+        parts.append(f'local worker{"s" if len(near) > 1 else ""} {", ".join(near)}')
+    return 'waiting for ' + ' and '.join(parts)
+
+
+class Notice:
+    """A progress line said when it changes, and again every `every_s` while it holds."""
+
+    def __init__(self, every_s: float = 10.0):
+        self.every_s = every_s
+        self._said: tuple[str, float] | None = None
+
+    def due(self, text: str, now: float) -> bool:
+        """Say `text` now (monotonic `now`)? Remembers it when so."""
+        if self._said is not None and self._said[0] == text and (
+                now - self._said[1] < self.every_s):
+            return False
+        self._said = (text, now)
+        return True
 
 
 class Checkpoints:
