@@ -259,3 +259,32 @@ def test_held_workers_do_not_wait_for_a_worker_the_trainer_calls_idle(ros):
     assert ros.spin_until(lambda: len(got) == 3, timeout=2.0)   # not after hold_timeout_s
     assert agent.agent.learner.n_updates == 1 and not agent.agent.holds
     assert ns_from_stamp(got[-1].header.stamp) == 102
+
+
+@pytest.mark.node
+def test_a_worker_back_from_idle_is_answered_though_its_new_sims_clock_starts_again(ros):
+    # A remote worker lost and started again runs a new sim: its stamps begin at 0 again,
+    # below the last one the agent handled of it, and must not be dropped as stale.
+    agent = ros.add(AgentNode(context=ros.context, parameter_overrides=[
+        Parameter('workers', value=2)]))
+    peer = ros.node('peer')
+    got = []
+    ns = topics.worker_namespace(1, 2)
+    peer.create_subscription(JointState, topics.scoped(topics.CONTROL, ns), got.append,
+                             LOCKSTEP_QOS)
+    pubs = {part: peer.create_publisher(msg_type, topics.scoped(name, ns), LOCKSTEP_QOS)
+            for part, msg_type, name in (('latent', Image, topics.LATENT),
+                                         ('status', JointState, topics.STATUS),
+                                         ('reward', JointState, topics.REWARD))}
+    ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()))
+    for step in range(2):
+        send(pubs, 5000 + step, step, reward=1.0)
+        assert ros.spin_until(lambda step=step: len(got) == step + 1)
+    send(pubs, 100, 0, reward=0.0)                  # the clock went back, still "running"
+    ros.spin_for(0.4)
+    assert len(got) == 2                            # stale: dropped, as before
+    assert agent.set_parameters([Parameter('idle_workers', value='1')])[0].successful
+    assert agent.set_parameters([Parameter('idle_workers', value='')])[0].successful
+    send(pubs, 200, 0, reward=0.0)                  # its new sim's step 0
+    assert ros.spin_until(lambda: len(got) == 3)
+    assert ns_from_stamp(got[-1].header.stamp) == 200
