@@ -15,6 +15,7 @@ from curla_trainer.study_commands import _register_study
 def register(subparsers) -> None:
     """Add curla_trainer's subcommands to the top-level `curla` parser."""
     _register_train(subparsers)
+    _register_worker(subparsers)
     _register_eval(subparsers)
     _register_drive(subparsers)
     _register_graph(subparsers)
@@ -65,6 +66,11 @@ def _register_train(subparsers) -> None:
                         help="rollout workers: N sims feeding one learner (SB3's n_envs; "
                              'default 1): over the graph a sim and an encoder each (the bag '
                              'records every one), in-process stepped round-robin')
+    parser.add_argument('--remote-workers', metavar='K1,K2',
+                        help='of the --workers N, these (1 to N-1) run on other hosts: no '
+                             'process of theirs starts here; their params file goes to '
+                             'runs/NAME/worker_wK.yaml and the `curla worker` command to run '
+                             'there is printed (docs/workers.md)')
     parser.add_argument('--resume', metavar='RUN_DIR', help='continue runs/NAME where it stopped')
     parser.add_argument('--params', metavar='YAML', help='params file (default: the shipped one)')
     parser.add_argument('--no-bag', action='store_true', help='do not record a bag')
@@ -93,6 +99,9 @@ def _train(args) -> int:
     }
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f'--workers must be >= 1, got {args.workers}')
+    if args.remote_workers is not None and args.in_process:
+        raise ConfigError('--remote-workers runs workers on other hosts over ROS; '
+                          '--in-process has no ROS graph')
     if args.resume and any(v is not None for k, v in overrides.items()
                            if k not in ('train_episodes', 'total_steps', 'eval_every',
                                         'eval_every_steps')):
@@ -123,6 +132,17 @@ def _train(args) -> int:
     if args.no_bag or args.in_process:
         bag_dir = None
     params = launch.resolve(base, preset, overrides, run_dir, bag_dir, bool(args.resume))
+    if args.remote_workers is not None:  # where workers run: also on --resume
+        from curla_sim.ros.topics import parse_workers
+
+        try:
+            remote = parse_workers(args.remote_workers, '--remote-workers')
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        launch.set_remote_workers(params, remote)
+    else:
+        launch.check_remote_workers(launch.run_remote_workers(params),
+                                    launch.run_workers(params))
     trainer = params['curla_trainer']['ros__parameters']
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / 'config.json').write_text(json.dumps({
@@ -133,7 +153,8 @@ def _train(args) -> int:
     print(f'curla train: {trainer["agent"]} for {launch.budget_text(trainer)} '
           f'-> {run_dir}' + (f', bag {bag_dir}' if bag_dir else '')
           + (' (in-process)' if args.in_process else '')
-          + (f', {trainer["workers"]} workers' if trainer.get('workers', 1) > 1 else ''),
+          + (f', {trainer["workers"]} workers' if trainer.get('workers', 1) > 1 else '')
+          + (f' ({trainer["remote_workers"]} remote)' if trainer.get('remote_workers') else ''),
           flush=True)
     if args.in_process:
         from curla_trainer.inprocess import train
@@ -153,6 +174,56 @@ def _train(args) -> int:
             print(f'curla train: could not draw figures: {exc}')
     print(f'curla train: results in {run_dir}' + (f' and {bag_dir}' if bag_dir else ''))
     return code
+
+
+# -- curla worker ----------------------------------------------------------------------
+
+
+WORKER_HELP = """\
+Start worker /wK's sim and encoder nodes here, in the foreground, as
+`curla train --workers N --remote-workers K` expects them on another host, until
+Ctrl-C or SIGTERM (both nodes stop; exit 128 + the signal). Nothing is restarted:
+if one node dies the other is stopped (exit 1), and the run goes on without this
+worker until it is started again (it then rejoins).
+
+The host needs only the curla package installed, and:
+  ROS_DOMAIN_ID    the run's domain (in the command `curla train` printed)
+  discovery        ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET, or ROS_STATIC_PEERS=<the
+                   trainer's host>, set for the run too (unset, both default to
+                   LOCALHOST: this host only)
+  --params FILE    runs/NAME/worker_wK.yaml, which `curla train` wrote (the sim's
+                   track and camera, the encoder's settings); without it the shipped
+                   curla.yaml. The encoder weights default to the shipped ones; a
+                   track or weights file the params name must exist here, same path.
+See docs/workers.md."""
+
+
+def _register_worker(subparsers) -> None:
+    parser = subparsers.add_parser(
+        'worker', help='run one rollout worker (sim + encoder) of a `curla train` run here',
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=WORKER_HELP,
+    )
+    parser.add_argument('--namespace', required=True, metavar='/wK',
+                        help='the worker: /w1, /w2, ... (worker 0 runs with the trainer)')
+    parser.add_argument('--params', metavar='FILE',
+                        help="params file (the run's worker_wK.yaml; default: the shipped one)")
+    parser.add_argument('--out', metavar='DIR',
+                        help='where its params and node logs go (default curla-worker-wK)')
+    parser.add_argument('--no-pin', action='store_true',
+                        help='do not pin the nodes to CPUs (default: the encoder gets its own)')
+    parser.set_defaults(handler=_worker)
+
+
+def _worker(args) -> int:
+    from pathlib import Path
+
+    from curla_trainer import launch
+
+    namespace = launch.worker_namespace_of(args.namespace)
+    params = launch.load_yaml(args.params or launch.DEFAULT_PARAMS)
+    out = Path(args.out or f'curla-worker-{namespace.strip("/")}')
+    return launch.run_worker(namespace, params, out, pin=not args.no_pin)
 
 
 # -- curla eval / curla drive ---------------------------------------------------------

@@ -17,6 +17,13 @@ curriculum. A params file's `curla_sim` key does not reach a node named /w1/curl
 the file the nodes read also has each worker's sections under its namespaced keys
 (`graph_params`). Their processes and logs are named curla_sim.w1 and so on. The one
 recorder records every worker's topics (its `workers`, set like the agent's).
+
+Remote workers (the trainer's `remote_workers`, `curla train --remote-workers 1,2`): the
+launcher starts no process of theirs; it writes the file such a worker reads
+(runs/NAME/worker_w1.yaml, `worker_params`) and prints the `curla worker` command that
+starts it on the other host (`worker_command`, `run_worker`), on the run's ROS domain.
+The trainer waits for them before the first episode, and one that disappears mid-run is
+lost to the run, not a dead node of the graph (docs/workers.md).
 """
 
 import contextlib
@@ -112,11 +119,46 @@ def run_workers(params: dict) -> int:
     return int(params.get('curla_trainer', {}).get('ros__parameters', {}).get('workers', 1))
 
 
+def run_remote_workers(params: dict) -> frozenset[int]:
+    """The run's workers that run on other hosts (the trainer's `remote_workers`)."""
+    from curla_sim.ros.topics import parse_workers
+
+    text = params.get('curla_trainer', {}).get('ros__parameters', {}).get('remote_workers', '')
+    try:
+        return parse_workers(text, 'remote_workers')
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def check_remote_workers(remote, workers: int) -> frozenset[int]:
+    """`remote` (worker numbers) as a run of `workers` can have them; ConfigError if not.
+
+    Worker 0 stays with the launcher: it runs every evaluation round, and a lost worker 0
+    would hold them all.
+    """
+    remote = frozenset(int(k) for k in remote)
+    if remote and workers < 2:
+        raise ConfigError(f'remote workers {sorted(remote)} need --workers 2 or more '
+                          f'(this run has {workers})')
+    bad = sorted(k for k in remote if not 1 <= k < workers)
+    if bad:
+        raise ConfigError(f'remote workers {bad} out of range: give workers 1 to {workers - 1} '
+                          '(worker 0 runs the evaluations and stays with the trainer)')
+    return remote
+
+
+def set_remote_workers(params: dict, remote) -> None:
+    """Run workers `remote` (numbers) on other hosts: the launcher starts none of theirs."""
+    remote = check_remote_workers(remote, run_workers(params))
+    node_params(params, 'curla_trainer')['remote_workers'] = ','.join(map(str, sorted(remote)))
+
+
 def graph_processes(params: dict) -> list[tuple[str, str]]:
-    """(process label, module) of every process of a run: the recorder (with a bag), NODES.
+    """(process label, module) of every process the launcher runs: recorder (a bag), NODES.
 
     With several workers every worker's sim and encoder, worker by worker, labelled with
-    their worker (`process_label`), then the agent and the trainer.
+    their worker (`process_label`), then the agent and the trainer; a remote worker's
+    (`run_remote_workers`) run on its host, not here.
     """
     from curla_sim.ros.topics import worker_namespace
 
@@ -125,10 +167,17 @@ def graph_processes(params: dict) -> list[tuple[str, str]]:
     workers = run_workers(params)
     if workers == 1:
         return processes + list(NODES)
+    remote = check_remote_workers(run_remote_workers(params), workers)
     for k in range(workers):
-        processes += [(process_label(node, worker_namespace(k, workers)), module)
-                      for node, module in NODES if node in WORKER_NODES]
+        if k not in remote:
+            processes += worker_processes(worker_namespace(k, workers))
     return processes + [(node, module) for node, module in NODES if node not in WORKER_NODES]
+
+
+def worker_processes(namespace: str) -> list[tuple[str, str]]:
+    """(process label, module) of one worker's nodes (WORKER_NODES) under `namespace`."""
+    return [(process_label(node, namespace), module) for node, module in NODES
+            if node in WORKER_NODES]
 
 
 def graph_params(params: dict) -> dict:
@@ -149,6 +198,29 @@ def graph_params(params: dict) -> dict:
                 params[f'{worker_namespace(k, workers)}/{node}'] = copy.deepcopy(
                     params.get(node, {'ros__parameters': {}}))
     return params
+
+
+def worker_params(params: dict, namespace: str) -> dict:
+    """The params file one worker's nodes read: WORKER_NODES' sections under `namespace`.
+
+    From a run's graph params (its namespaced sections, `graph_params`) or from a plain
+    file such as the shipped one (its `curla_sim` and `curla_encoder` sections); the sim
+    gets the trainer's track when its section has none, as `resolve` does.
+    """
+    out = {}
+    for node in WORKER_NODES:
+        section = params.get(f'{namespace}/{node}', params.get(node, {'ros__parameters': {}}))
+        out[f'{namespace}/{node}'] = copy.deepcopy(section)
+    track = params.get('curla_trainer', {}).get('ros__parameters', {}).get('track')
+    sim = node_params(out, f'{namespace}/curla_sim')
+    if track and 'track' not in sim:
+        sim['track'] = track
+    return out
+
+
+def worker_file(run_dir: Path, namespace: str) -> Path:
+    """Where `curla train` writes a remote worker's params file: runs/NAME/worker_w1.yaml."""
+    return Path(run_dir) / f'worker_{namespace.strip("/")}.yaml'
 
 
 def set_bag(params: dict, bag_dir, continue_bag: bool = False) -> None:
@@ -266,8 +338,12 @@ def node_argv(module: str, node: str, params_file: Path, namespace: str = '') ->
 
 
 def progress_filter(line: str) -> bool:
-    """The node log lines `curla train` shows: episodes, the end, errors and warnings."""
-    return 'episode' in line or 'run finished' in line or 'ERROR' in line or 'WARN' in line
+    """The node log lines `curla train` shows: episodes, the end, errors and warnings.
+
+    And what the trainer says of remote workers (waited for, lost, back).
+    """
+    return ('episode' in line or 'run finished' in line or 'ERROR' in line or 'WARN' in line
+            or 'remote worker' in line)
 
 
 class Stop(Exception):
@@ -339,27 +415,172 @@ def _reserve(domain: int):
         sock.close()
 
 
+def discovery_range() -> str:
+    """The nodes' ROS_AUTOMATIC_DISCOVERY_RANGE: the user's, else LOCALHOST (this host only).
+
+    A worker on another host needs SUBNET (or ROS_STATIC_PEERS) on both hosts.
+    """
+    return os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+
+def node_env(domain: str) -> dict[str, str]:
+    """The environment every node process gets on top of ours: domain, discovery, output."""
+    return {'ROS_AUTOMATIC_DISCOVERY_RANGE': discovery_range(), 'PYTHONUNBUFFERED': '1',
+            'ROS_DOMAIN_ID': domain}
+
+
 def graph_nodes(domain: str, wait_s: float = 1.5) -> list[str]:
-    """Names of the nodes visible on `domain` after `wait_s` of discovery (a probe process)."""
+    """Fully qualified names of the nodes on `domain` after `wait_s` of discovery.
+
+    '/curla_sim', '/w1/curla_sim', ...: a probe process's view.
+    """
     import subprocess
 
     from curla_sim.ros.common import python_module_command
 
     argv = python_module_command('curla_sim.ros.probe') + [str(wait_s)]
-    env = {**os.environ, 'ROS_DOMAIN_ID': domain,
-           'ROS_AUTOMATIC_DISCOVERY_RANGE': os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE',
-                                                           'LOCALHOST')}
+    env = {**os.environ, **node_env(domain)}
     out = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=60)
     return [line.strip() for line in out.stdout.splitlines() if line.strip()]
 
 
-def check_graph_free(domain: str) -> None:
-    """Refuse to start where a CuRLA graph with the same node names already runs."""
-    taken = sorted(set(graph_nodes(domain)) & {name for name, _ in NODES})
+def node_fqn(label: str) -> str:
+    """The fully qualified node name of a process label: 'curla_sim.w1' -> '/w1/curla_sim'."""
+    node, namespace = process_node(label)
+    return f'{namespace}/{node}'
+
+
+def check_graph_free(domain: str, labels) -> None:
+    """Refuse to start nodes (process `labels`) whose names a node on `domain` already has.
+
+    Fully qualified names: a remote worker already up (/w1/curla_sim) is no obstacle to the
+    run's own /w0/curla_sim, but a second run, or a second worker /w1, is.
+    """
+    taken = sorted(set(graph_nodes(domain)) & {node_fqn(label) for label in labels})
     if taken:
         raise ConfigError(
             f'ROS domain {domain} already has nodes named {", ".join(taken)} (another run?); '
             'unset ROS_DOMAIN_ID to get a private domain, or choose another one')
+
+
+def worker_command(namespace: str, params_file: Path, domain: str) -> str:
+    """The shell command that starts worker `namespace` of a run on `domain` elsewhere."""
+    import shlex
+
+    env = {'ROS_DOMAIN_ID': domain, 'ROS_AUTOMATIC_DISCOVERY_RANGE': discovery_range()}
+    if os.environ.get('ROS_STATIC_PEERS'):
+        env['ROS_STATIC_PEERS'] = os.environ['ROS_STATIC_PEERS']
+    return ' '.join([*(f'{k}={shlex.quote(v)}' for k, v in env.items()), 'curla', 'worker',
+                     '--namespace', namespace, '--params', shlex.quote(str(params_file))])
+
+
+def announce_remote_workers(params: dict, run_dir: Path, domain: str) -> None:
+    """Write each remote worker's params file to the run directory; print its command."""
+    from curla_sim.ros.topics import worker_namespace
+
+    remote = run_remote_workers(params)
+    if not remote:
+        return
+    graph = graph_params(params)
+    lines = []
+    for k in sorted(remote):
+        namespace = worker_namespace(k, run_workers(params))
+        path = worker_file(run_dir, namespace)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(yaml.safe_dump(worker_params(graph, namespace), sort_keys=False))
+        lines.append(f'  {worker_command(namespace, path, domain)}')
+    note = ''
+    if discovery_range() == 'LOCALHOST' and not os.environ.get('ROS_STATIC_PEERS'):
+        note = ('\n  (this run discovers nodes on this host only; for another host start the '
+                'run and the worker with ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET, or '
+                'ROS_STATIC_PEERS=<the other host>, on both: docs/workers.md)')
+    print(f'curla train: remote worker{"s" if len(remote) > 1 else ""} '
+          f'{", ".join(map(str, sorted(remote)))} run elsewhere; copy the params file to '
+          'that host and start each with:\n' + '\n'.join(lines) + note, flush=True)
+
+
+def worker_namespace_of(text: str) -> str:
+    """A `curla worker --namespace` value checked: '/w<k>' with k >= 1; ConfigError if not."""
+    import re
+
+    match = re.fullmatch(r'/?w(\d+)/?', str(text).strip())
+    if not match:
+        raise ConfigError(f'--namespace {text!r}: give a worker namespace /w<k> (/w1, /w2, '
+                          '...), the one `curla train` printed')
+    k = int(match.group(1))
+    if k == 0:
+        raise ConfigError('--namespace /w0: worker 0 runs the evaluations and starts with '
+                          '`curla train`; remote workers are /w1 and up')
+    return f'/w{k}'
+
+
+def run_worker(namespace: str, params: dict, out_dir: Path, poll: float = 0.5,
+               pin: bool = True) -> int:
+    """`curla worker`: run one worker's nodes here, in the foreground, until a stop signal.
+
+    The same modules, argv (`node_argv`) and labels (`process_label`) as the launcher's
+    local workers, on the domain of ROS_DOMAIN_ID (required: the run's). Nothing is
+    restarted: a node that dies stops the other (exit 1), so the worker leaves the run
+    as one and the trainer goes on without it. SIGINT, SIGTERM, SIGHUP stop both nodes
+    and return 128 + the signal.
+    """
+    import signal
+
+    from curla_sim.ros.procs import NodeProcess, stop_all
+    from curla_sim.track import get_track
+
+    domain = os.environ.get('ROS_DOMAIN_ID', '').strip()
+    if not domain.isdigit():
+        raise ConfigError("set ROS_DOMAIN_ID to the run's domain (the one in the command "
+                          '`curla train` printed)' + (f'; got {domain!r}' if domain else ''))
+    k = int(namespace.strip('/')[1:])
+    workers = params.get('curla_trainer', {}).get('ros__parameters', {}).get('workers')
+    if workers is not None and k >= int(workers):
+        raise ConfigError(f'--namespace {namespace}: the params file is of a run of {workers} '
+                          f'workers (/w1 to /w{int(workers) - 1})')
+    own = worker_params(params, namespace)
+    sim = own[f'{namespace}/curla_sim']['ros__parameters']
+    try:
+        get_track(sim['track']) if sim.get('track') else None
+    except Exception as exc:  # a track file the run names but this host lacks
+        raise ConfigError(f'track {sim["track"]!r}: {exc}') from None
+    weights = own[f'{namespace}/curla_encoder']['ros__parameters'].get('weights')
+    if weights and not Path(weights).exists():
+        raise ConfigError(f'encoder weights {weights}: no such file on this host (copy them, '
+                          "or set weights: '' for the shipped ones)")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    params_file = write_params(own, out_dir)
+    processes = worker_processes(namespace)
+    plan = cpu_plan([label for label, _ in processes]) if pin else {}
+    procs = []
+    try:
+        with stop_signals():
+            check_graph_free(domain, [label for label, _ in processes])
+            for label, module in processes:
+                node, ns = process_node(label)
+                procs.append(NodeProcess(label, node_argv(module, node, params_file, ns),
+                                         str(out_dir / f'{label}.log'), node_env(domain),
+                                         cpus=plan.get(label)))
+            print(f'curla worker: {namespace} on ROS domain {domain} (discovery '
+                  f'{discovery_range()}): sim and encoder started, logs in {out_dir}; '
+                  'Ctrl-C stops them', flush=True)
+            while all(p.alive() for p in procs):
+                time.sleep(poll)
+            dead = next(p for p in procs if not p.alive())
+            lines = '\n  '.join(dead.last_lines())
+            print(f'curla worker: node {dead.name} exited ({dead.proc.returncode}); stopping '
+                  f'the worker (not restarted); last lines of {dead.log_path}:\n  {lines}',
+                  file=sys.stderr)
+            return 1
+    except KeyboardInterrupt:
+        print(f'curla worker: interrupted; {namespace} stopped', file=sys.stderr)
+        return 128 + signal.SIGINT
+    except Stop as stop:
+        print(f'curla worker: {signal.Signals(stop.signum).name}; {namespace} stopped',
+              file=sys.stderr)
+        return 128 + stop.signum
+    finally:
+        stop_all(procs)
 
 
 def restart_params(params: dict) -> dict:
@@ -388,8 +609,9 @@ def run_graph(params: dict, run_dir: Path, poll: float = 0.5, echo=progress_filt
     restarts: list[dict] = []
     try:
         with stop_signals(), private_domain() as (domain, _):
-            check_graph_free(domain)
+            check_graph_free(domain, [label for label, _ in graph_processes(params)])
             check_bag_free(params)
+            announce_remote_workers(params, run_dir, domain)
             recorder = RecorderRestarts(run_dir, restarts, max_restarts)
             while True:
                 died = _run_once(params, run_dir, domain, poll, echo, pin, recorder)
@@ -486,9 +708,7 @@ def _run_once(params: dict, run_dir: Path, domain: str, poll: float, echo,
     logs = run_dir / 'logs'
     logs.mkdir(exist_ok=True)
     params_file = write_params(graph_params(params), run_dir)
-    env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': os.environ.get(
-        'ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST'), 'PYTHONUNBUFFERED': '1',
-        'ROS_DOMAIN_ID': domain}
+    env = node_env(domain)
     processes = graph_processes(params)
     plan = cpu_plan([node for node, _ in processes]) if pin else {}
 

@@ -28,11 +28,17 @@ def test_two_runs_at_once_get_different_domains(monkeypatch):
 
 @pytest.mark.unit
 def test_a_domain_with_curla_nodes_is_refused(monkeypatch):
-    monkeypatch.setattr(launch, 'graph_nodes', lambda domain: ['curla_sim', 'someone_else'])
-    with pytest.raises(ConfigError, match='ROS domain 7 already has nodes named curla_sim'):
-        launch.check_graph_free('7')
-    monkeypatch.setattr(launch, 'graph_nodes', lambda domain: ['someone_else'])
-    launch.check_graph_free('7')
+    labels = [label for label, _ in launch.NODES]
+    monkeypatch.setattr(launch, 'graph_nodes', lambda domain: ['/curla_sim', '/someone_else'])
+    with pytest.raises(ConfigError, match='ROS domain 7 already has nodes named /curla_sim'):
+        launch.check_graph_free('7', labels)
+    monkeypatch.setattr(launch, 'graph_nodes', lambda domain: ['/someone_else'])
+    launch.check_graph_free('7', labels)
+    # A remote worker already up is not in the way of the run's own nodes, a second one is.
+    monkeypatch.setattr(launch, 'graph_nodes', lambda domain: ['/w1/curla_sim'])
+    launch.check_graph_free('7', ['curla_sim.w0', 'curla_encoder.w0', 'curla_agent'])
+    with pytest.raises(ConfigError, match='nodes named /w1/curla_sim'):
+        launch.check_graph_free('7', ['curla_sim.w1', 'curla_encoder.w1'])
 
 
 @pytest.mark.unit
