@@ -37,6 +37,13 @@ wait for another's episode end). A checkpoint saves the trainer state of the mom
 due while the other workers go on. With a bag the recorder records every worker
 (`workers` too): the first episode waits for its readers of every worker's topics
 (`trainer_workers.recorder_readers`), and so does the episode after a restart.
+
+Remote workers (`remote_workers`, started with `curla worker` on another host): the first
+episode waits for them as for the local ones, saying so every 10 s ("waiting for remote
+worker /w1"). One silent `stall_timeout_s` mid-run is lost (`trainer_workers`, the module
+docstring): its episode ends aborted, the agent is told it is idle, the run goes on with
+the others; it is asked every PROBE_EVERY_S while its nodes are in the graph whether it is
+back, and rejoins with the next plan once its sim answers.
 """
 
 import functools
@@ -67,23 +74,29 @@ from curla_sim.ros.common import (
 from curla_sim.ros.convert import reward_msg
 from curla_sim.ros.drops import DropCounter, Rejected, status_values, warn_drop
 from curla_sim.ros.params import declare_config
+from curla_sim.ros.topics import parse_workers
 from curla_sim.track import get_track
 from curla_trainer.bag.policy import recorded_topic_names
 from curla_trainer.episode import Termination
 from curla_trainer.errors import ConfigError
-from curla_trainer.launch import recorder_restarts
+from curla_trainer.launch import check_remote_workers, recorder_restarts
 from curla_trainer.ros.trainer_workers import (
+    ENCODER_NODE,
     RECORDER_NODE,
     Checkpoints,
+    Notice,
     Phase,
     Slot,
     Watch,
     agent_parameters,
     idle_workers,
+    probe_due,
     recorder_on_every_topic,
     recorder_readers,
     sim_parameters,
+    waiting_line,
     watch,
+    without_episode,
     worker_names,
 )
 from curla_trainer.trainer import (
@@ -117,6 +130,9 @@ class TrainerNodeParams:
     recorder_wait_s: float = 30.0
     """With a bag: wait at most this long for the recorder before the first episode, and
     for a restarted recorder before the episode after its restart."""
+    remote_workers: str = ''
+    """The workers (comma-separated numbers, never 0) that run on other hosts (`curla
+    worker`): one that goes silent is lost to the run until it is back, not waited for."""
 
 
 RUNTIME_PARAMS = ('stall_timeout_s',)
@@ -149,7 +165,13 @@ class TrainerNode(Node):
                                     curriculum=evaluation_schedule(p, length))
 
         workers = self.core.workers
+        try:
+            self.remote = check_remote_workers(
+                parse_workers(p['remote_workers'], 'remote_workers'), workers)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
         self.slots = [Slot(worker_names(k, workers, p['sim_node'])) for k in range(workers)]
+        self._waiting = Notice()
         self._pub_rewards = []
         self._resets = []
         self._sim_params = []
@@ -159,6 +181,10 @@ class TrainerNode(Node):
                               functools.partial(self._on_status, k))
             self._resets.append(self.create_client(Trigger, slot.names.reset))
             self._sim_params.append(AsyncParameterClient(self, slot.names.sim_node))
+        # A lost worker is back when both its nodes answer (a new sim may come up before
+        # the encoder, whose dead predecessor's endpoints still linger in the graph).
+        self._probes = [[self._sim_params[k], AsyncParameterClient(
+            self, f'{slot.names.namespace}/{ENCODER_NODE}')] for k, slot in enumerate(self.slots)]
         self._pub_episode = self.create_publisher(String, topics.EPISODE, LATCHED_QOS)
         self._save = self.create_client(Trigger, topics.AGENT_SAVE)
         self._agent_params = AsyncParameterClient(self, p['agent_node'])
@@ -219,7 +245,7 @@ class TrainerNode(Node):
         for k, slot in enumerate(self.slots):
             if slot.phase is Phase.IDLE:
                 self._start(k)
-        if all(slot.phase is Phase.IDLE for slot in self.slots):
+        if without_episode(self.slots):
             if not self.core.finished:
                 self.get_logger().warning('no worker has an episode and the curriculum is '
                                           'not finished; ending the run')
@@ -235,8 +261,13 @@ class TrainerNode(Node):
             self._agent_params.set_parameters([Parameter('idle_workers', value=idle)])
 
     def _start(self, k: int) -> None:
-        """Begin worker k's next plan now (WorkerLoop's order), then configure it."""
+        """Begin worker k's next plan now (WorkerLoop's order), then configure it.
+
+        A lost worker gets none until it is back (`_rejoin`).
+        """
         slot = self.slots[k]
+        if slot.phase is Phase.LOST:
+            return
         slot.sequence.end()
         plan = self.core.next_plan(k)
         if plan is None:
@@ -271,6 +302,7 @@ class TrainerNode(Node):
                                     f'{failed}')
         slot = self.slots[k]
         slot.pending -= 1
+        slot.hear()
         if slot.pending == 0 and slot.phase is Phase.CONFIGURING:
             self._request_reset(k)
 
@@ -295,10 +327,13 @@ class TrainerNode(Node):
             self.get_logger().error(f'{self._who(k)}sim reset failed: {why}; retrying')
             return  # the watchdog retries
         slot = self.slots[k]
+        if slot.phase is Phase.LOST:
+            return  # a reply from before it was lost: its episode is over
         reply = json.loads(response.message)
         slot.episode_id = int(reply['episode'])
         slot.steps, slot.wall = 0, time.monotonic()
         slot.last_status = time.monotonic()
+        slot.hear(slot.last_status)
         early, others = slot.sequence.begin(slot.episode_id, reply['stamp_ns'],
                                             reply.get('period_ns'))
         for _ in range(others):
@@ -338,6 +373,7 @@ class TrainerNode(Node):
         if slot.phase is Phase.RESETTING:
             slot.set_phase(Phase.RUNNING)
         slot.last_status = time.monotonic()
+        slot.hear(slot.last_status)
         decision = self.core.on_step(values, ns_from_stamp(msg.header.stamp), worker=k)
         slot.steps += 1
         self._pub_rewards[k].publish(reward_msg(msg.header.stamp, decision.reward,
@@ -357,7 +393,8 @@ class TrainerNode(Node):
         if self.core.checkpoint_due and self.core.run_dir is not None:
             # The state of now: the other workers go on while the agent saves.
             token = self._checkpoints.due(self.core.state_text())
-            slot.set_phase(Phase.CHECKPOINTING)
+            if slot.phase is not Phase.LOST:
+                slot.set_phase(Phase.CHECKPOINTING)
             self._save.call_async(Trigger.Request()).add_done_callback(
                 functools.partial(self._on_saved, k, token))
         else:
@@ -371,7 +408,10 @@ class TrainerNode(Node):
             self.core.save_state(text)
         elif not success:
             self.get_logger().error('agent checkpoint failed; trainer state not advanced')
-        self._start_next(k)
+        if self.slots[k].phase is Phase.CHECKPOINTING:
+            self._start_next(k)
+        else:  # lost meanwhile (and maybe back, with its next episode begun)
+            self._start_idle()
 
     def _finish(self) -> None:
         # The last reward and summary are still on their way to the recorder (another
@@ -469,21 +509,74 @@ class TrainerNode(Node):
     # --- watchdog --------------------------------------------------------------------
     def _lockstep_ready(self) -> bool:
         """Services up, and every worker's lockstep topics have both ends."""
-        if not self._agent_params.services_are_ready():
-            return False
-        for k, slot in enumerate(self.slots):
-            n = slot.names
-            if not (self._resets[k].service_is_ready()
-                    and self._sim_params[k].services_are_ready()
-                    and self._pub_rewards[k].get_subscription_count() >= 1
-                    and self.count_subscribers(n.image) >= 1
-                    and self.count_publishers(n.latent) >= 1
-                    and self.count_subscribers(n.latent) >= 1
-                    and self.count_subscribers(n.status) >= 2
-                    and self.count_subscribers(n.control) >= 1
-                    and self.count_publishers(n.control) >= 1):
-                return False
-        return True
+        return self._agent_params.services_are_ready() and all(
+            self._worker_ready(k) for k in range(len(self.slots)))
+
+    def _worker_ready(self, k: int) -> bool:
+        """Worker k's sim services are up and its lockstep topics have both ends."""
+        n = self.slots[k].names
+        return (self._resets[k].service_is_ready()
+                and self._sim_params[k].services_are_ready()
+                and self._pub_rewards[k].get_subscription_count() >= 1
+                and self.count_subscribers(n.image) >= 1
+                and self.count_publishers(n.latent) >= 1
+                and self.count_subscribers(n.latent) >= 1
+                and self.count_subscribers(n.status) >= 2
+                and self.count_subscribers(n.control) >= 1
+                and self.count_publishers(n.control) >= 1)
+
+    def _say_waiting(self, now: float) -> None:
+        """Before the first episode: say which workers are not there yet (every 10 s).
+
+        At once for a remote one (its host may not have started it yet); a local one only
+        after 10 s, since they all take a few seconds to start.
+        """
+        missing = [k for k in range(len(self.slots)) if not self._worker_ready(k)]
+        if not missing or (not set(missing) & self.remote
+                           and now - self._run_since < self._waiting.every_s):
+            return
+        line = waiting_line(missing, self.remote, [s.names for s in self.slots])
+        if self._waiting.due(line, now):
+            self.get_logger().info(line)
+
+    # --- remote workers ----------------------------------------------------------------
+    def _lose(self, k: int) -> None:
+        """Remote worker k went silent: end its episode (aborted) and go on without it."""
+        slot = self.slots[k]
+        record = self.core.abort(Termination.ABORTED, worker=k, empty=True)
+        slot.set_phase(Phase.LOST)  # before the episode's end: its next plan is not its
+        slot.sequence.end()
+        slot.episode_id = None
+        self.get_logger().warning(
+            f'remote worker {k} ({slot.names.namespace}) silent for '
+            f'{self.p["stall_timeout_s"]} s: lost' + (
+                f', its episode {record.episode} ends aborted' if record else '')
+            + '; the run goes on with the others (it rejoins once its sim answers again)')
+        if record is not None:
+            self._end_episode(k, record)
+        else:
+            self._start_idle()
+
+    def _probe(self, k: int, now: float) -> None:
+        """Ask lost worker k's nodes whether they are back (a dead one's never answer)."""
+        self.slots[k].probed = now
+        answered: set[int] = set()
+        for i, client in enumerate(self._probes[k]):
+            client.get_parameters(['use_sim_time']).add_done_callback(
+                functools.partial(self._on_probed, k, i, answered))
+
+    def _on_probed(self, k: int, node: int, answered: set, future) -> None:
+        """One node of lost worker k answered a probe; all of that probe's have: it rejoins."""
+        slot = self.slots[k]
+        if future.result() is not None:
+            answered.add(node)
+        if slot.phase is not Phase.LOST or len(answered) < len(self._probes[k]):
+            return
+        self.get_logger().info(f'remote worker {k} ({slot.names.namespace}) is back after '
+                               f'{time.monotonic() - slot.since:.1f} s: it rejoins')
+        slot.set_phase(Phase.IDLE)
+        self._start(k)
+        self._tell_idle()
 
     def _watchdog(self) -> None:
         if self._run_phase is Phase.FINISHING:
@@ -499,8 +592,11 @@ class TrainerNode(Node):
             # first episode.
             ready = self._lockstep_ready()
             ready = self._recording_ready(ready, now) and ready
+            if not ready:
+                self._say_waiting(now)
             if self._start_gate.update(ready, now):
                 for k in range(len(self.slots)):
+                    self.slots[k].hear(now)  # the wait for the others was not its silence
                     self._start(k)
                 self._start_idle()
             return
@@ -508,29 +604,37 @@ class TrainerNode(Node):
         if waiting:
             self._recorder_back(now - min(s.since for s in waiting))
         for k, slot in enumerate(self.slots):
-            action = watch(slot, now, self.p['stall_timeout_s'])
-            if action is None:
-                continue
-            if action is Watch.ABORT:
-                self.get_logger().warning(
-                    f'{self._who(k)}lockstep stalled for {self.p["stall_timeout_s"]} s; '
-                    'aborting the episode')
-            else:
-                self.get_logger().warning(self._who(k) + action.value)
-            if action is Watch.RESET_AGAIN:
-                self._request_reset(k)
-            elif action is Watch.RESTART:
-                self._restart_episode(k)
-            elif action is Watch.ABORT:
-                record = self.core.abort(Termination.ABORTED, worker=k)
-                if record is not None:
-                    self._end_episode(k, record)
-                else:
-                    self._start_next(k)
-            elif action is Watch.RECONFIGURE:
-                self._start_next(k)
+            # Graph queries only for a lost worker (most ticks have none).
+            if slot.phase is Phase.LOST and probe_due(slot, self._worker_ready(k), now):
+                self._probe(k, now)
+            action = watch(slot, now, self.p['stall_timeout_s'], remote=k in self.remote)
+            if action is Watch.LOSE:
+                self._lose(k)
+            elif action is not None:
+                self._act_on(k, action)
             if self._run_phase is not None:
                 return
+
+    def _act_on(self, k: int, action: Watch) -> None:
+        """The watchdog's action for a quiet worker of the graph's own (not a lost one)."""
+        if action is Watch.ABORT:
+            self.get_logger().warning(
+                f'{self._who(k)}lockstep stalled for {self.p["stall_timeout_s"]} s; '
+                'aborting the episode')
+        else:
+            self.get_logger().warning(self._who(k) + action.value)
+        if action is Watch.RESET_AGAIN:
+            self._request_reset(k)
+        elif action is Watch.RESTART:
+            self._restart_episode(k)
+        elif action is Watch.ABORT:
+            record = self.core.abort(Termination.ABORTED, worker=k)
+            if record is not None:
+                self._end_episode(k, record)
+            else:
+                self._start_next(k)
+        elif action is Watch.RECONFIGURE:
+            self._start_next(k)
 
     def destroy_node(self):
         """Log what was dropped; close the metrics files with the node."""
