@@ -209,9 +209,12 @@ def _node_pids(run_dir) -> list[int]:
     return [int(p) for p in out.stdout.split()]
 
 
-def _kill_node(run_dir, module: str) -> None:
-    """SIGKILL the one process of node `module` (e.g. 'agent_node') in this run's graph."""
-    pids = subprocess.run(['pgrep', '-f', f'{module} --ros-args --params-file {run_dir}'],
+def _kill_node(run_dir, module: str, namespace: str = '') -> None:
+    """SIGKILL the one process of node `module` (e.g. 'agent_node') in this run's graph,
+    with a `namespace` the one of that worker ('/w1')."""
+    pattern = f'{module} --ros-args --params-file {run_dir}/' + (
+        f'.* -r __ns:={namespace}$' if namespace else '')
+    pids = subprocess.run(['pgrep', '-f', pattern],
                           capture_output=True, text=True).stdout.split()
     assert len(pids) == 1, pids
     os.kill(int(pids[0]), signal.SIGKILL)
@@ -228,14 +231,15 @@ def _wait_for_episodes(run_dir, n: int, timeout: float) -> None:
 
 
 def _kill_during_run(tmp_path, run: str, module: str, episodes: int, timeout: float,
-                     *train_args) -> tuple[str, object]:
-    """`curla train --run run`; SIGKILL node `module` after `episodes` episodes; the run
-    must still end with exit 0. Returns (its output, its run directory)."""
+                     *train_args, namespace: str = '') -> tuple[str, object]:
+    """`curla train --run run`; SIGKILL node `module` (of worker `namespace`) after
+    `episodes` episodes; the run must still end with exit 0. Returns (its output, its run
+    directory)."""
     proc = _train(tmp_path, run, *train_args)
     run_dir = tmp_path / 'runs' / run
     try:
         _wait_for_episodes(run_dir, episodes, timeout=timeout)
-        _kill_node(run_dir, module)
+        _kill_node(run_dir, module, namespace)
         out, _ = proc.communicate(timeout=240)
     finally:
         if proc.poll() is None:
@@ -423,3 +427,28 @@ def test_the_trainer_reads_recorder_restarts_and_tells_a_new_recorder(tmp_path):
     assert not new_reader_on_each(before, {'/odom': frozenset({b'new'})})
     assert new_reader_on_each(before, {'/odom': frozenset({b'new'}),
                                        '/image': frozenset({b'enc', b'new'})})
+
+
+@pytest.mark.graph
+def test_a_killed_worker_sim_restarts_the_two_worker_graph_from_the_checkpoint(tmp_path):
+    from curla_trainer.bag.analyze import analyze_bag, compare_records
+    from curla_trainer.metrics import read_records
+
+    # A local worker's node is the launcher's: its death restarts the whole graph from the
+    # checkpoint (every 10 episodes, counted over both workers), as one worker's would.
+    out, run_dir = _kill_during_run(tmp_path, 'w2', 'sim_node', 12, 180, '--workers', '2',
+                                    '--total-steps', '900', '--max-episode-steps', '30',
+                                    namespace='/w1')
+    assert 'restart 1 of at most 3' in out
+    restarts = json.loads((run_dir / 'restarts.json').read_text())
+    assert [r['node'] for r in restarts] == ['curla_sim.w1']
+    records = read_records(run_dir / 'metrics.csv')
+    # rows in the order the workers finished them: none lost, none twice
+    assert sorted(r.episode for r in records) == list(range(len(records)))
+    assert max(r.total_steps for r in records) == 900
+    after = [r for r in records if r.episode >= 10]      # redone after the checkpoint
+    assert {r.worker for r in after} == {0, 1}           # both workers came back
+    analyses, _ = analyze_bag(tmp_path / 'bags' / 'w2')
+    by_key = {(a.record.worker, a.record.episode): a.record for a in analyses if a.complete}
+    for record in records:
+        assert compare_records(by_key[(record.worker, record.episode)], record) == {}, record
