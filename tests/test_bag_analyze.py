@@ -10,7 +10,7 @@ import pytest
 
 from curla_sim.ros import topics
 from curla_trainer.bag.analyze import analyze_bag
-from curla_trainer.bag.info import bag_info
+from curla_trainer.bag.info import bag_info, format_info
 from curla_trainer.bag.synthetic import synthetic_run, write_run_bag
 from curla_trainer.episode import EpisodeRecord, Termination
 from curla_trainer.metrics import MetricsWriter, read_records
@@ -114,6 +114,25 @@ def test_info_counts_and_episodes(run):
     text = subprocess.run([sys.executable, '-m', 'curla_trainer.cli', 'bag', 'info', str(bag)],
                           capture_output=True, text=True, check=True).stdout
     assert 'episodes:  4 (1 evaluation)' in text and 'termination=laps_done' in text
+
+
+@pytest.mark.unit
+def test_info_of_a_bag_of_two_workers_lists_each_workers_episodes(tmp_path):
+    # The workers' sims count their own episodes on the same stamps: an episode is a
+    # worker's sim episode, numbered by the trainer's summary where there is one.
+    from curla_trainer.bag.synthetic import worker_runs, write_workers_bag
+
+    streams, live = worker_runs(2)
+    info = bag_info(write_workers_bag(tmp_path / 'w', streams))
+    done = [e for e in info.episodes if e.summary]
+    assert [(e.episode, e.worker) for e in done] == [(r.episode, r.worker) for r in live]
+    assert [e.steps for e in done] == [r.steps + 1 for r in live]
+    killed = [(e.worker, e.steps) for e in info.episodes if not e.summary]
+    assert killed == [(0, 25), (1, 25)]
+    text = format_info(info)
+    assert 'episodes:  8 (2 evaluation), workers 0, 1' in text, text
+    assert '    0 w1 train' in text and '    2 w1 eval ' in text, text
+    assert text.splitlines()[-1].startswith('      3 w1 train states=25 '), text
 
 
 @pytest.mark.unit

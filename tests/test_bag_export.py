@@ -66,3 +66,22 @@ def test_export_errors_say_what_is_valid(bags, tmp_path):
         export_episode(full, 9, tmp_path / 'x.gif')
     with pytest.raises(BagError, match='must end in .gif or .mp4'):
         export_episode(full, 1, tmp_path / 'x.avi')
+
+
+@pytest.mark.unit
+def test_export_of_a_bag_of_two_workers_takes_the_episodes_worker_camera(tmp_path):
+    from curla_trainer.bag.synthetic import worker_runs, write_workers_bag
+
+    streams, live = worker_runs(2, image_shape=(40, 80))
+    bag = write_workers_bag(tmp_path / 'w', streams)
+    for record in live[:2]:          # the trainer's numbers: 0 is worker 1's, 1 worker 0's
+        result = export_episode(bag, record.episode, tmp_path / f'{record.episode}.gif')
+        assert result.topics == (f'/w{record.worker}/camera/image_raw',)
+        assert result.frames == record.steps + 1
+    # each worker's killed last episode keeps its sim's number, the same for both
+    with pytest.raises(BagError, match='workers \\[0, 1\\].*--worker K'):
+        export_episode(bag, 3, tmp_path / 'x.gif')
+    result = export_episode(bag, 3, tmp_path / 'x.gif', worker=1)
+    assert result.topics == ('/w1/camera/image_raw',) and result.frames == 25
+    with pytest.raises(BagError, match='episode 0 of worker 0 is not in'):
+        export_episode(bag, 0, tmp_path / 'x.gif', worker=0)

@@ -78,7 +78,7 @@ def read_steps(reader: BagReader) -> tuple[list[Step], dict[tuple[int, int, int]
         if msg.topic == topics.EPISODE:
             parsed = episode_summary(getattr(decoded, 'data', None))
             if parsed is not None:
-                worker = _summary_worker(parsed[1])
+                worker = summary_worker(parsed[1])
                 summaries[(worker, runs.get(worker, 0), parsed[0])] = parsed[1]
             continue
         try:
@@ -103,7 +103,7 @@ def read_steps(reader: BagReader) -> tuple[list[Step], dict[tuple[int, int, int]
     return steps, summaries
 
 
-def _summary_worker(summary: Mapping) -> int:
+def summary_worker(summary: Mapping) -> int:
     """The worker of an episode summary (0 without one, as before workers)."""
     try:
         return int(summary.get('worker', 0) or 0)

@@ -44,6 +44,9 @@ def register(subparsers) -> None:
                    help='frames per second (default: real time from the stamps)')
     p.add_argument('--scale', type=int, default=3, help='integer upscale of the frames')
     p.add_argument('--no-overlay', action='store_true', help='frames without the text')
+    p.add_argument('--worker', type=int, default=None, metavar='K',
+                   help='a bag of several workers: the episode of worker K (needed only '
+                        'where two workers have the same number: runs that ended mid-episode)')
     p.set_defaults(handler=_export)
 
     p = sub.add_parser('play', help='re-publish the bag over ROS 2 with its timing and /clock')
@@ -180,7 +183,7 @@ def _export(args) -> int:
 
     _warn_one_line()
     result = export_episode(args.bag, args.episode, args.out, fps=args.fps, scale=args.scale,
-                            overlay=not args.no_overlay)
+                            overlay=not args.no_overlay, worker=args.worker)
     print(f'wrote {result.path}: {result.frames} frames at {result.fps:.1f} fps '
           f'from {", ".join(result.topics)}', file=sys.stderr)
     return 0

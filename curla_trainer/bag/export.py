@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from curla_sim.ros import topics
-from curla_trainer.bag.analyze import read_steps, split_episodes
+from curla_trainer.bag.analyze import EpisodeAnalysis, analyze_steps, read_steps
 from curla_trainer.bag.reader import BagError, BagReader
 
 CAMERA_STREAMS = (topics.IMAGE, topics.CHASE_IMAGE)
@@ -26,6 +26,7 @@ class ExportResult:
     frames: int
     fps: float
     topics: tuple[str, ...]
+    """The bag's camera topics the frames came from."""
 
 
 def image_array(msg) -> np.ndarray:
@@ -77,12 +78,42 @@ def _overlay(image, text: str):
     return image
 
 
+def find_episode(reader: BagReader, episode: int, worker: int | None = None
+                 ) -> EpisodeAnalysis:
+    """Episode `episode` of the bag, numbered as `curla bag analyze` numbers it.
+
+    That is the trainer's number; with several workers an episode is one worker's, and
+    `worker` picks among equal numbers.
+    A graph restarted from a checkpoint redoes the episodes after it: the last run's is the
+    one metrics.csv has, and the one given.
+    """
+    steps, summaries = read_steps(reader)
+    analyses = analyze_steps(steps, summaries)
+    found = [a for a in analyses if a.record.episode == episode
+             and (worker is None or a.record.worker == worker)]
+    if not found:
+        numbers = sorted({a.record.episode for a in analyses
+                          if worker is None or a.record.worker == worker})
+        whose = '' if worker is None else f' of worker {worker}'
+        raise BagError(f'episode {episode}{whose} is not in {reader.path}; it has episodes '
+                       f'{numbers[0]}..{numbers[-1]}' if numbers else
+                       f'{reader.path} has no episodes{whose} (no joined status and reward '
+                       'messages)')
+    if len({a.record.worker for a in found}) > 1:
+        raise BagError(f'episode {episode} is in the bag for workers '
+                       f'{sorted({a.record.worker for a in found})} (episodes the run ended '
+                       "during keep their sim's number): pick one with --worker K")
+    return found[-1]
+
+
 def export_episode(path, episode: int, out, fps: float = 0.0, scale: int = 3,
                    overlay: bool = True, chase_only: bool = False,
                    max_seconds: float = 0.0, stride: int = 1,
-                   start_seconds: float = 0.0) -> ExportResult:
+                   start_seconds: float = 0.0, worker: int | None = None) -> ExportResult:
     """Write episode `episode`'s frames to `out` (.gif or .mp4).
 
+    `episode` is numbered as `curla bag analyze` numbers it (`find_episode`); its frames are
+    its worker's camera (/w<k>/camera/image_raw in a bag of several workers).
     `chase_only` shows the chase view alone (when the bag has it), `start_seconds` skips
     that many sim seconds of the episode, `max_seconds` keeps that many from there (0 =
     all) and `stride` every stride-th frame: a short clip for a README.
@@ -96,14 +127,12 @@ def export_episode(path, episode: int, out, fps: float = 0.0, scale: int = 3,
     if scale < 1:
         raise BagError(f'--scale must be an integer >= 1, got {scale}')
     reader = BagReader(path)
-    steps, _ = read_steps(reader)
-    groups = dict(split_episodes(steps))
-    if episode not in groups:
-        found = sorted(groups)
-        raise BagError(f'episode {episode} is not in {path}; it has episodes '
-                       f'{found[0]}..{found[-1]}' if found else
-                       f'{path} has no episodes (no joined status and reward messages)')
-    group = groups[episode]
+    found = find_episode(reader, episode, worker)
+    group = found.steps
+    # The worker's own camera topics: namespaced in a bag of several workers.
+    namespaced = {topics.scoped(t, f'/w{found.record.worker}'): t for t in CAMERA_STREAMS}
+    cameras = (namespaced if any(t in reader.topics for t in namespaced)
+               else {t: t for t in CAMERA_STREAMS})
     info = {}
     total = 0.0
     for s in group:
@@ -117,11 +146,11 @@ def export_episode(path, episode: int, out, fps: float = 0.0, scale: int = 3,
         raise BagError(f'stride must be an integer >= 1, got {stride}')
     frames: dict[int, dict[str, np.ndarray]] = {}
     present = set()
-    for msg, decoded in reader.scan(decode=CAMERA_STREAMS, topics=CAMERA_STREAMS,
+    for msg, decoded in reader.scan(decode=tuple(cameras), topics=tuple(cameras),
                                     keep=lambda m: lo <= m.publish_time_ns <= hi):
         stamp = int(decoded.header.stamp.sec) * 1_000_000_000 + int(decoded.header.stamp.nanosec)
-        frames.setdefault(stamp, {})[msg.topic] = image_array(decoded)
-        present.add(msg.topic)
+        frames.setdefault(stamp, {})[cameras[msg.topic]] = image_array(decoded)
+        present.add(cameras[msg.topic])
     # a frame needs the dashboard image; the chase view joins it when it has the same stamp
     stamps = sorted(s for s, f in frames.items() if topics.IMAGE in f or
                     topics.IMAGE not in present)
@@ -157,7 +186,8 @@ def export_episode(path, episode: int, out, fps: float = 0.0, scale: int = 3,
                        duration=max(20, round(1000 / fps)), loop=0)
     else:
         _write_mp4(out, images, fps)
-    return ExportResult(out, len(images), fps, streams)
+    return ExportResult(out, len(images), fps,
+                        tuple(name for name, base in cameras.items() if base in streams))
 
 
 def _write_mp4(out: Path, images, fps: float) -> None:

@@ -4,6 +4,7 @@ import json
 from dataclasses import asdict, dataclass, field
 
 from curla_sim.ros import topics
+from curla_trainer.bag.analyze import summary_worker
 from curla_trainer.bag.cdr import episode_summary, joint_state_values
 from curla_trainer.bag.reader import BagReader
 
@@ -23,12 +24,18 @@ class EpisodeSummary:
     """One episode seen in the bag: from the status stream, plus the trainer's summary."""
 
     episode: int
+    """The trainer's episode number (from its summary; the sim's episode id without one)."""
     evaluation: bool
     steps: int
     start_sim_s: float
     end_sim_s: float
     summary: dict = field(default_factory=dict)
     """The trainer's `/trainer/episode` JSON for it (empty when the run died mid-episode)."""
+    worker: int = 0
+    """The rollout worker whose episode it is (its status topic's /w<k>; 0 with one)."""
+    run: int = 0
+    """Which start of the graph recorded it (0, then 1 after a restart from a checkpoint,
+    which redoes the episodes after it: both are in the bag)."""
 
 
 @dataclass
@@ -60,8 +67,14 @@ def bag_info(path) -> BagInfo:
     types: dict[str, str] = {}
     first_log = last_log = None
     sim_lo = sim_hi = None
-    episodes: dict[int, EpisodeSummary] = {}
-    summaries: dict[int, dict] = {}
+    # Keyed by (worker, run, sim episode id), as `analyze.read_steps` joins: each worker's
+    # sim counts its own episodes, a restarted graph's sims count again from where the
+    # checkpoint was (a run: sim time went back), and a summary names its worker and the
+    # sim's id (`episode_summary`).
+    episodes: dict[tuple[int, int, int], EpisodeSummary] = {}
+    summaries: dict[tuple[int, int, int], dict] = {}
+    runs: dict[int, int] = {}
+    last_status: dict[int, int] = {}
     for msg, decoded in reader.scan(decode={topics.EPISODE}):
         counts[msg.topic] = counts.get(msg.topic, 0) + 1
         types[msg.topic] = msg.type_name
@@ -70,26 +83,34 @@ def bag_info(path) -> BagInfo:
         if msg.publish_time_ns:
             sim_lo = msg.publish_time_ns if sim_lo is None else min(sim_lo, msg.publish_time_ns)
             sim_hi = msg.publish_time_ns if sim_hi is None else max(sim_hi, msg.publish_time_ns)
-        if msg.topic == topics.STATUS:
-            values = joint_state_values(msg.data)[1]
+        worker, name = topics.worker_topic(msg.topic)
+        if name == topics.STATUS and worker is not None:
+            stamp, values = joint_state_values(msg.data)
+            if stamp < last_status.get(worker, -1):
+                runs[worker] = runs.get(worker, 0) + 1
+            last_status[worker] = stamp
             if 'episode' not in values:
                 continue
-            index = int(values['episode'])
+            key = (worker, runs.get(worker, 0), int(values['episode']))
             t = msg.publish_time_ns / 1e9
-            ep = episodes.get(index)
+            ep = episodes.get(key)
             if ep is None:
-                ep = episodes[index] = EpisodeSummary(
-                    index, bool(values.get('eval', 0.0)), 0, t, t)
+                ep = episodes[key] = EpisodeSummary(
+                    key[2], bool(values.get('eval', 0.0)), 0, t, t, worker=worker,
+                    run=key[1])
             ep.steps += 1
             ep.end_sim_s = t
         elif msg.topic == topics.EPISODE and decoded is not None:
             parsed = episode_summary(decoded.data)
             if parsed is not None:
-                summaries[parsed[0]] = parsed[1]
-    for index, data in summaries.items():
-        if index not in episodes:
-            episodes[index] = EpisodeSummary(index, bool(data.get('eval', False)), 0, 0.0, 0.0)
-        episodes[index].summary = data
+                worker = summary_worker(parsed[1])
+                summaries[(worker, runs.get(worker, 0), parsed[0])] = parsed[1]
+    for key, data in summaries.items():
+        if key not in episodes:
+            episodes[key] = EpisodeSummary(key[2], bool(data.get('eval', False)), 0, 0.0, 0.0,
+                                           worker=key[0], run=key[1])
+        episodes[key].summary = data
+        episodes[key].episode = _trainer_episode(data, key[2])
     topic_rows = []
     for name in sorted(set(counts) | set(meta_topics)):
         meta = meta_topics.get(name)
@@ -109,9 +130,19 @@ def bag_info(path) -> BagInfo:
         sim_start_s=(sim_lo or 0) / 1e9,
         sim_end_s=(sim_hi or 0) / 1e9,
         topics=topic_rows,
-        episodes=[episodes[k] for k in sorted(episodes)],
+        # the trainer's order in each run; those the run ended during last (no number)
+        episodes=sorted(episodes.values(),
+                        key=lambda e: (e.run, not e.summary, e.episode, e.worker)),
         warnings=list(reader.warnings),
     )
+
+
+def _trainer_episode(summary: dict, sim_episode: int) -> int:
+    """The trainer's episode number of a summary (the sim's id when it has none)."""
+    try:
+        return int(summary['episode'])
+    except (KeyError, TypeError, ValueError):
+        return sim_episode
 
 
 def _size(n: int) -> str:
@@ -138,9 +169,12 @@ def format_info(info: BagInfo) -> str:
     for t in info.topics:
         lines.append(f'  {t.name:<{width}}  {t.type_name:<{type_width}}  {t.count:>8}  {t.qos}')
     n_eval = sum(e.evaluation for e in info.episodes)
-    lines.append(f'episodes:  {len(info.episodes)} ({n_eval} evaluation)')
+    workers = sorted({e.worker for e in info.episodes})
+    lines.append(f'episodes:  {len(info.episodes)} ({n_eval} evaluation)'
+                 + (f', workers {", ".join(map(str, workers))}' if len(workers) > 1 else ''))
+    runs = len({e.run for e in info.episodes}) > 1
     for e in info.episodes:
-        extra = ''
+        extra = "  (no summary: the sim's episode id; the run ended during it)"
         s = e.summary
         if s:
             parts = []
@@ -151,7 +185,8 @@ def format_info(info: BagInfo) -> str:
                                  else f'{key}={value}')
             extra = '  ' + ' '.join(parts)
         kind = 'eval ' if e.evaluation else 'train'
-        lines.append(f'  {e.episode:>5} {kind} states={e.steps:<6} '
+        who = (f' w{e.worker}' if len(workers) > 1 else '') + (f' r{e.run}' if runs else '')
+        lines.append(f'  {e.episode:>5}{who} {kind} states={e.steps:<6} '
                      f'sim {e.start_sim_s:.2f}-{e.end_sim_s:.2f} s{extra}')
     for w in info.warnings:
         lines.append(f'warning: {w}')
