@@ -111,22 +111,19 @@ def test_node_process_applies_its_cpus():
         proc.stop()
 
 
-def test_launch_file_pins_like_the_cli(monkeypatch):
-    # Load the launch file with stand-ins for the launch packages (not on PyPI) and check
-    # each node's taskset prefix against cpu_plan, and that CURLA_PIN=0 turns it off.
+def _launch_file(monkeypatch):
+    """The launch file, loaded with stand-ins for the launch packages (not on PyPI)."""
     import importlib.util
     import shutil
     import sys
     import types
 
-    from curla_trainer.launch import cpu_plan
-
     stubs = {'ament_index_python': {}, 'ament_index_python.packages':
              {'get_package_share_directory': lambda pkg: '/nowhere'},
              'launch': {'LaunchDescription': object}, 'launch.actions':
-             {'DeclareLaunchArgument': object}, 'launch.substitutions':
-             {'LaunchConfiguration': object}, 'launch_ros': {}, 'launch_ros.actions':
-             {'Node': object}}
+             {'DeclareLaunchArgument': object, 'OpaqueFunction': object},
+             'launch.substitutions': {'LaunchConfiguration': object}, 'launch_ros': {},
+             'launch_ros.actions': {'Node': object}}
     for name, attrs in stubs.items():
         module = types.ModuleType(name)
         module.__dict__.update(attrs)
@@ -136,9 +133,47 @@ def test_launch_file_pins_like_the_cli(monkeypatch):
                                                   'curla.launch.py')
     launch_file = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(launch_file)
+    return launch_file
+
+
+def test_launch_file_pins_like_the_cli(monkeypatch):
+    # Each node's taskset prefix against cpu_plan, and CURLA_PIN=0 turns it off.
+    from curla_trainer.launch import cpu_plan
+
+    launch_file = _launch_file(monkeypatch)
     plan = cpu_plan([name for name, _ in (RECORDER, *NODES)])
     for name, _ in (RECORDER, *NODES):
         want = f'taskset -c {",".join(str(c) for c in sorted(plan[name]))}' if plan else None
         assert launch_file._prefix(name) == want, name
     monkeypatch.setenv('CURLA_PIN', '0')
     assert all(launch_file._prefix(name) is None for name, _ in NODES)
+
+
+def test_launch_file_with_workers_starts_the_graph_of_curla_train_workers(monkeypatch,
+                                                                         tmp_path):
+    # workers:=2 gives the processes curla train --workers 2 runs, each worker's nodes in
+    # its namespace, all reading one file with the namespaced sections and workers: 2.
+    import yaml
+
+    from curla_trainer.launch import cpu_plan, graph_processes, load_yaml, set_workers
+
+    launch_file = _launch_file(monkeypatch)
+    nodes = launch_file.worker_nodes(str(DEFAULT_PARAMS), 2, str(tmp_path))
+    want = load_yaml(DEFAULT_PARAMS)
+    set_workers(want, 2)
+    labels = [label for label, _ in graph_processes(want)]
+    assert [(n['name'], n['namespace'], n['executable']) for n in nodes] == [
+        ('curla_sim', '/w0', 'sim_node'), ('curla_encoder', '/w0', 'encoder_node'),
+        ('curla_sim', '/w1', 'sim_node'), ('curla_encoder', '/w1', 'encoder_node'),
+        ('curla_agent', '', 'agent_node'), ('curla_trainer', '', 'trainer_node')]
+    assert len(labels) == len(nodes)           # no bag_dir in the shipped file: no recorder
+    plan = cpu_plan(labels)
+    for node, label in zip(nodes, labels, strict=True):
+        cpus = plan.get(label)
+        assert node['prefix'] == (f'taskset -c {",".join(map(str, sorted(cpus)))}'
+                                  if cpus else None), label
+    written = yaml.safe_load((tmp_path / 'params.yaml').read_text())
+    assert {n['params_file'] for n in nodes} == {str(tmp_path / 'params.yaml')}
+    assert written['/w1/curla_sim'] == written['curla_sim']
+    assert written['curla_trainer']['ros__parameters']['workers'] == 2
+    assert written['curla_agent']['ros__parameters']['workers'] == 2
