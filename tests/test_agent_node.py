@@ -228,6 +228,22 @@ def test_a_new_eval_round_takes_a_new_snapshot_and_the_same_round_keeps_it(ros):
     assert not bad.successful and agent.agent.workers[0].snapshot is not first
 
 
+def _worker_peer(ros, worker: int, workers: int):
+    """A peer node on one worker's topics: (the controls it got, its latent, status and
+    reward publishers), matched with the agent."""
+    peer = ros.node('peer')
+    got = []
+    ns = topics.worker_namespace(worker, workers)
+    peer.create_subscription(JointState, topics.scoped(topics.CONTROL, ns), got.append,
+                             LOCKSTEP_QOS)
+    pubs = {part: peer.create_publisher(msg_type, topics.scoped(name, ns), LOCKSTEP_QOS)
+            for part, msg_type, name in (('latent', Image, topics.LATENT),
+                                         ('status', JointState, topics.STATUS),
+                                         ('reward', JointState, topics.REWARD))}
+    ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()))
+    return got, pubs
+
+
 @pytest.mark.node
 def test_held_workers_do_not_wait_for_a_worker_the_trainer_calls_idle(ros):
     from curla_agent.ros.agent_node import parse_workers
@@ -237,16 +253,7 @@ def test_held_workers_do_not_wait_for_a_worker_the_trainer_calls_idle(ros):
         Parameter('horizon', value=2), Parameter('batch_size', value=2),
         Parameter('workers', value=2), Parameter('hold_timeout_s', value=30.0),
     ]))
-    peer = ros.node('peer')
-    got = []
-    ns = topics.worker_namespace(0, 2)
-    peer.create_subscription(JointState, topics.scoped(topics.CONTROL, ns), got.append,
-                             LOCKSTEP_QOS)
-    pubs = {part: peer.create_publisher(msg_type, topics.scoped(name, ns), LOCKSTEP_QOS)
-            for part, msg_type, name in (('latent', Image, topics.LATENT),
-                                         ('status', JointState, topics.STATUS),
-                                         ('reward', JointState, topics.REWARD))}
-    ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()))
+    got, pubs = _worker_peer(ros, 0, 2)
     for step in range(3):  # step 2 completes worker 0's horizon: held for worker 1's
         send(pubs, 100 + step, step, reward=1.0)
         if step < 2:
@@ -267,16 +274,7 @@ def test_a_worker_back_from_idle_is_answered_though_its_new_sims_clock_starts_ag
     # below the last one the agent handled of it, and must not be dropped as stale.
     agent = ros.add(AgentNode(context=ros.context, parameter_overrides=[
         Parameter('workers', value=2)]))
-    peer = ros.node('peer')
-    got = []
-    ns = topics.worker_namespace(1, 2)
-    peer.create_subscription(JointState, topics.scoped(topics.CONTROL, ns), got.append,
-                             LOCKSTEP_QOS)
-    pubs = {part: peer.create_publisher(msg_type, topics.scoped(name, ns), LOCKSTEP_QOS)
-            for part, msg_type, name in (('latent', Image, topics.LATENT),
-                                         ('status', JointState, topics.STATUS),
-                                         ('reward', JointState, topics.REWARD))}
-    ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()))
+    got, pubs = _worker_peer(ros, 1, 2)
     for step in range(2):
         send(pubs, 5000 + step, step, reward=1.0)
         assert ros.spin_until(lambda step=step: len(got) == step + 1)
