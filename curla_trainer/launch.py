@@ -363,10 +363,16 @@ def _raise_stop(signum, _frame):
 
 @contextlib.contextmanager
 def stop_signals():
-    """SIGTERM and SIGHUP raise `Stop` in the main thread while inside (SIGINT: Ctrl-C)."""
+    """While inside, SIGTERM and SIGHUP raise `Stop` in the main thread, SIGINT Ctrl-C's.
+
+    SIGINT raises KeyboardInterrupt. Its handler is set too: a process started in the
+    background of a shell inherits SIGINT ignored, and Python then installs none, so a
+    supervisor's or a test's SIGINT would do nothing (seen: `curla worker` under a
+    backgrounded test run).
+    """
     import signal
 
-    previous = {}
+    previous = {signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler)}
     for name in STOP_SIGNALS:
         sig = getattr(signal, name)
         previous[sig] = signal.signal(sig, _raise_stop)

@@ -452,3 +452,20 @@ def test_a_killed_worker_sim_restarts_the_two_worker_graph_from_the_checkpoint(t
     by_key = {(a.record.worker, a.record.episode): a.record for a in analyses if a.complete}
     for record in records:
         assert compare_records(by_key[(record.worker, record.episode)], record) == {}, record
+
+
+@pytest.mark.unit
+def test_stop_signals_take_sigint_even_where_it_was_inherited_ignored():
+    # A process started in a shell's background inherits SIGINT ignored, and Python then
+    # installs no handler: `curla worker` ignored a test's SIGINT that way.
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with pytest.raises(KeyboardInterrupt), launch.stop_signals():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(2)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN      # restored after
+        with pytest.raises(launch.Stop), launch.stop_signals():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(2)
+    finally:
+        signal.signal(signal.SIGINT, previous)
