@@ -45,6 +45,17 @@ def _rows(run):
     return rows
 
 
+def _typed(row: dict) -> tuple[dict, dict]:
+    """A metrics row as (its text fields, its numbers as floats)."""
+    text, numbers = {}, {}
+    for key, value in row.items():
+        try:
+            numbers[key] = float(value)
+        except ValueError:
+            text[key] = value
+    return text, numbers
+
+
 def _logs(run):
     return {node: (run / 'logs' / f'{node}.log').read_text() for node in NODES}
 
@@ -77,10 +88,18 @@ def test_a_flood_of_bad_and_wrong_messages_changes_no_transition(tmp_path, env):
     logs = _logs(runs / 'fuzzed')
     for node, log in logs.items():
         assert 'Traceback' not in log, (node, log[-3000:])
-    # The same episodes, field for field (the flood only costs time).
+    # The same episodes, field for field (the flood only costs time). Times and distances
+    # come from the sim's clock in float seconds, and a run whose first step 0 the watchdog
+    # asked again (under load) has its clock one reset later: the same transitions then
+    # give those sums in another last bit, so floats compare to 1e-9.
     clean_rows, fuzzed_rows = _rows(runs / 'clean'), _rows(runs / 'fuzzed')
-    assert fuzzed_rows == clean_rows, '\n'.join(
+    trainer_lines = '\n'.join(
         line for line in logs['curla_trainer'].splitlines() if 'dropped' not in line)
+    assert len(fuzzed_rows) == len(clean_rows), trainer_lines
+    for fuzzed_row, clean_row in zip(fuzzed_rows, clean_rows, strict=True):
+        (f_text, f_numbers), (c_text, c_numbers) = _typed(fuzzed_row), _typed(clean_row)
+        assert f_text == c_text, trainer_lines
+        assert f_numbers == pytest.approx(c_numbers, rel=1e-9, abs=1e-12), trainer_lines
 
     # Every kind went out, at about 10x the step rate in all.
     steps = sum(int(r['steps']) + 1 for r in clean_rows)
