@@ -54,20 +54,41 @@ class BagRecorder:
     """Queue depth of the recorder's subscriptions (metadata keeps the topic's own QoS)."""
 
     def __init__(self, node: Node, directory, topics: Sequence[tuple[str, type, QoSProfile]],
-                 config: RecordingConfig | None = None, continue_bag: bool = False):
+                 config: RecordingConfig | None = None, continue_bag: bool = False,
+                 last: Sequence[str] = ()):
+        """Subscribe to every topic but those in `last` (see `subscribe_last`).
+
+        A reader of a `last` topic then says the others have matched their publishers.
+        """
         self.node = node
         self.recording = Recording(
             directory, [(topic, type_name_of(msg_type), [qos_spec(qos)])
                         for topic, msg_type, qos in topics], config, continue_bag)
         self._subscriptions = []
-        for topic, msg_type, qos in topics:
-            # the topic's policies, a deeper queue: while the recorder's process is
-            # descheduled (it shares a CPU) or writes a chunk, nothing may be dropped
-            listen = QoSProfile(reliability=qos.reliability, durability=qos.durability,
-                                history=HistoryPolicy.KEEP_LAST,
-                                depth=max(int(qos.depth), self.SUBSCRIPTION_DEPTH))
-            self._subscriptions.append(lean_subscription(
-                node, msg_type, topic, self._callback(topic), listen, raw=True))
+        self._last = [entry for entry in topics if entry[0] in last]
+        for entry in topics:
+            if entry[0] not in last:
+                self._subscribe(*entry)
+
+    def _subscribe(self, topic: str, msg_type, qos: QoSProfile) -> None:
+        # the topic's policies, a deeper queue: while the recorder's process is
+        # descheduled (it shares a CPU) or writes a chunk, nothing may be dropped
+        listen = QoSProfile(reliability=qos.reliability, durability=qos.durability,
+                            history=HistoryPolicy.KEEP_LAST,
+                            depth=max(int(qos.depth), self.SUBSCRIPTION_DEPTH))
+        self._subscriptions.append(lean_subscription(
+            self.node, msg_type, topic, self._callback(topic), listen, raw=True))
+
+    def unmatched(self) -> list[str]:
+        """The subscribed topics none of whose publishers has matched this recorder yet."""
+        return [sub.topic_name for sub in self._subscriptions if sub.get_publisher_count() < 1]
+
+    def subscribe_last(self) -> list[str]:
+        """Subscribe the `last` topics now (once); returns them."""
+        last, self._last = self._last, []
+        for entry in last:
+            self._subscribe(*entry)
+        return [entry[0] for entry in last]
 
     def _callback(self, topic: str):
         record = self.recording.record

@@ -116,11 +116,39 @@ class RecorderNode(Node):
                                  camera_every_eval=p['camera_every_eval'])
         table = recorded_topics(p['record_chase'], p['workers'])
         self.recorder = BagRecorder(self, p['bag_dir'], table, config,
-                                    continue_bag=p['bag_continue'])
+                                    continue_bag=p['bag_continue'], last=(topics.EPISODE,))
+        self._matching_since = time.monotonic()
         self.get_logger().info(
             f'recording {len(table)} topics into {self.recorder.writer.path}'
             + (f' ({p["workers"]} workers)' if p['workers'] > 1 else '')
             + (' (continuing the bag)' if p['bag_continue'] else ''))
+
+    MATCH_WAIT_S = 10.0
+    """Wait at most this long for the publishers of every recorded topic to match."""
+
+    def join_when_matched(self) -> bool:
+        """Subscribe the episode summaries once the rest have matched; True once done.
+
+        Once means: every other subscription has matched a publisher, or MATCH_WAIT_S
+        passed. The trainer starts an episode only when its summaries have a matched reader, and it
+        can only see its own topics matched: the graph lists a reader before the sim's
+        writer has matched it, and under load the first 18 statuses of a run went unrecorded
+        that way. So the recorder's reader of the summaries, the trainer's own topic, comes
+        last and says the rest are matched.
+        """
+        if self.recorder is None or self._matching_since is None:
+            return True
+        unmatched = self.recorder.unmatched()
+        waited = time.monotonic() - self._matching_since
+        if unmatched and waited < self.MATCH_WAIT_S:
+            return False
+        if unmatched:
+            self.get_logger().warning(
+                f'no publisher matched after {self.MATCH_WAIT_S:.0f} s on '
+                f'{", ".join(unmatched)}; recording the rest')
+        self.recorder.subscribe_last()
+        self._matching_since = None
+        return True
 
     def drain(self, executor) -> None:
         """Take what is still queued: until nothing arrived for QUIET_S, drain_s at most."""
@@ -167,7 +195,8 @@ def main(args=None) -> None:
             executor = make_executor(serves=False)
             executor.add_node(node)
             while not stop and rclpy.ok():
-                executor.spin_once(timeout_sec=0.2)
+                joined = node.join_when_matched()
+                executor.spin_once(timeout_sec=0.2 if joined else 0.02)
             node.drain(executor)
     except ExternalShutdownException:
         pass
