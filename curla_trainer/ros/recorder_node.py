@@ -118,6 +118,7 @@ class RecorderNode(Node):
         self.recorder = BagRecorder(self, p['bag_dir'], table, config,
                                     continue_bag=p['bag_continue'], last=(topics.EPISODE,))
         self._matching_since = time.monotonic()
+        self._match_timer = self.create_timer(0.02, self.join_when_matched)
         self.get_logger().info(
             f'recording {len(table)} topics into {self.recorder.writer.path}'
             + (f' ({p["workers"]} workers)' if p['workers'] > 1 else '')
@@ -148,6 +149,7 @@ class RecorderNode(Node):
                 f'{", ".join(unmatched)}; recording the rest')
         self.recorder.subscribe_last()
         self._matching_since = None
+        self.destroy_timer(self._match_timer)
         return True
 
     def drain(self, executor) -> None:
@@ -195,8 +197,7 @@ def main(args=None) -> None:
             executor = make_executor(serves=False)
             executor.add_node(node)
             while not stop and rclpy.ok():
-                joined = node.join_when_matched()
-                executor.spin_once(timeout_sec=0.2 if joined else 0.02)
+                executor.spin_once(timeout_sec=0.2)
             node.drain(executor)
     except ExternalShutdownException:
         pass
