@@ -62,6 +62,29 @@ def _joined_topic(topic: str) -> bool:
             or topic == topics.EPISODE)
 
 
+class WorkerRuns:
+    """Which start of the graph each worker's states come from (0, then 1, ...).
+
+    Sim time only goes back when a new sim process started (a graph restarted after a node
+    died): its stamps start again, so states and summaries pair within their run.
+    """
+
+    def __init__(self):
+        self._run: dict[int, int] = {}
+        self._last_status: dict[int, int] = {}
+
+    def status(self, worker: int, stamp_ns: int) -> int:
+        """A status of `worker` stamped `stamp_ns` arrived: the run it belongs to."""
+        if stamp_ns < self._last_status.get(worker, -1):
+            self._run[worker] = self._run.get(worker, 0) + 1
+        self._last_status[worker] = stamp_ns
+        return self.of(worker)
+
+    def of(self, worker: int) -> int:
+        """The run `worker`'s states are in now."""
+        return self._run.get(worker, 0)
+
+
 def read_steps(reader: BagReader) -> tuple[list[Step], dict[tuple[int, int, int], dict]]:
     """Join each worker's status and reward on header.stamp (receive order); the summaries.
 
@@ -72,14 +95,13 @@ def read_steps(reader: BagReader) -> tuple[list[Step], dict[tuple[int, int, int]
     rewards: dict[tuple[int, int, int], dict] = {}
     order: list[tuple[int, int, int]] = []
     summaries: dict[tuple[int, int, int], dict] = {}
-    runs: dict[int, int] = {}
-    last_status: dict[int, int] = {}
+    runs = WorkerRuns()
     for msg, decoded in reader.scan(decode=(topics.EPISODE,), topics=_joined_topic):
         if msg.topic == topics.EPISODE:
             parsed = episode_summary(getattr(decoded, 'data', None))
             if parsed is not None:
                 worker = summary_worker(parsed[1])
-                summaries[(worker, runs.get(worker, 0), parsed[0])] = parsed[1]
+                summaries[(worker, runs.of(worker), parsed[0])] = parsed[1]
             continue
         try:
             stamp, values = joint_state_values(msg.data)
@@ -88,12 +110,8 @@ def read_steps(reader: BagReader) -> tuple[list[Step], dict[tuple[int, int, int]
                            f'record ({exc})') from None
         worker, name = topics.worker_topic(msg.topic)
         if name == topics.STATUS:
-            # Sim time only goes back when a new sim process started (a graph restarted
-            # after a node died): its stamps start again, so they join within their run.
-            if stamp < last_status.get(worker, -1):
-                runs[worker] = runs.get(worker, 0) + 1
-            last_status[worker] = stamp
-        key = (worker, runs.get(worker, 0), stamp)
+            runs.status(worker, stamp)
+        key = (worker, runs.of(worker), stamp)
         table = statuses if name == topics.STATUS else rewards
         if key not in statuses and key not in rewards:
             order.append(key)

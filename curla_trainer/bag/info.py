@@ -4,7 +4,7 @@ import json
 from dataclasses import asdict, dataclass, field
 
 from curla_sim.ros import topics
-from curla_trainer.bag.analyze import summary_worker
+from curla_trainer.bag.analyze import WorkerRuns, summary_worker
 from curla_trainer.bag.cdr import episode_summary, joint_state_values
 from curla_trainer.bag.reader import BagReader
 
@@ -73,8 +73,7 @@ def bag_info(path) -> BagInfo:
     # sim's id (`episode_summary`).
     episodes: dict[tuple[int, int, int], EpisodeSummary] = {}
     summaries: dict[tuple[int, int, int], dict] = {}
-    runs: dict[int, int] = {}
-    last_status: dict[int, int] = {}
+    runs = WorkerRuns()
     for msg, decoded in reader.scan(decode={topics.EPISODE}):
         counts[msg.topic] = counts.get(msg.topic, 0) + 1
         types[msg.topic] = msg.type_name
@@ -86,12 +85,10 @@ def bag_info(path) -> BagInfo:
         worker, name = topics.worker_topic(msg.topic)
         if name == topics.STATUS and worker is not None:
             stamp, values = joint_state_values(msg.data)
-            if stamp < last_status.get(worker, -1):
-                runs[worker] = runs.get(worker, 0) + 1
-            last_status[worker] = stamp
+            run = runs.status(worker, stamp)
             if 'episode' not in values:
                 continue
-            key = (worker, runs.get(worker, 0), int(values['episode']))
+            key = (worker, run, int(values['episode']))
             t = msg.publish_time_ns / 1e9
             ep = episodes.get(key)
             if ep is None:
@@ -104,7 +101,7 @@ def bag_info(path) -> BagInfo:
             parsed = episode_summary(decoded.data)
             if parsed is not None:
                 worker = summary_worker(parsed[1])
-                summaries[(worker, runs.get(worker, 0), parsed[0])] = parsed[1]
+                summaries[(worker, runs.of(worker), parsed[0])] = parsed[1]
     for key, data in summaries.items():
         if key not in episodes:
             episodes[key] = EpisodeSummary(key[2], bool(data.get('eval', False)), 0, 0.0, 0.0,
