@@ -41,6 +41,10 @@ def _register_train(subparsers) -> None:
     parser.add_argument('--run', metavar='NAME', help='run name (default AGENT-YYYYmmdd-HHMMSS)')
     parser.add_argument('--preset', choices=('paper', 'quick'), default=None,
                         help='paper (3,500 episodes) or quick (whole curriculum, < 15 min)')
+    parser.add_argument('--ppo', choices=('paper', 'tuned'), default=None,
+                        help="the agent's PPO: paper (Table 2, the default) or tuned (a "
+                             'linear mean, bound loss, gradient clipping, the learning rate '
+                             'annealed over the budget: needs --total-steps; docs/agent.md)')
     parser.add_argument('--seed', type=int, help='base seed of episodes and the agent')
     parser.add_argument('--episodes', type=int, help='training episodes (paper: 3,500)')
     parser.add_argument('--switch-episode', type=int, help='curriculum switch (paper: 1,500)')
@@ -102,6 +106,9 @@ def _train(args) -> int:
     if args.remote_workers is not None and args.in_process:
         raise ConfigError('--remote-workers runs workers on other hosts over ROS; '
                           '--in-process has no ROS graph')
+    if args.resume and args.ppo is not None:
+        raise ConfigError('--resume continues a run with its own PPO settings; --ppo starts '
+                          'a new run')
     if args.resume and any(v is not None for k, v in overrides.items()
                            if k not in ('train_episodes', 'total_steps', 'eval_every',
                                         'eval_every_steps')):
@@ -118,7 +125,7 @@ def _train(args) -> int:
         while (Path(args.bags_dir) / f'{name}.resume{part}').exists():
             part += 1
         bag_dir = Path(args.bags_dir) / f'{name}.resume{part}'
-        preset = None
+        preset = ppo = None
     else:
         agent = args.agent or 'curla'
         name = args.run or f'{agent}-{datetime.datetime.now():%Y%m%d-%H%M%S}'
@@ -128,10 +135,10 @@ def _train(args) -> int:
                               'another --run name')
         base = launch.load_yaml(args.params or launch.DEFAULT_PARAMS)
         bag_dir = Path(args.bags_dir) / name
-        preset = args.preset
+        preset, ppo = args.preset, args.ppo
     if args.no_bag or args.in_process:
         bag_dir = None
-    params = launch.resolve(base, preset, overrides, run_dir, bag_dir, bool(args.resume))
+    params = launch.resolve(base, preset, overrides, run_dir, bag_dir, bool(args.resume), ppo)
     if args.remote_workers is not None:  # where workers run: also on --resume
         from curla_sim.ros.topics import parse_workers
 
@@ -146,7 +153,7 @@ def _train(args) -> int:
     trainer = params['curla_trainer']['ros__parameters']
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / 'config.json').write_text(json.dumps({
-        'agent': trainer['agent'], 'run': name, 'preset': preset,
+        'agent': trainer['agent'], 'run': name, 'preset': preset, 'ppo': ppo,
         'resumed': bool(args.resume), 'bag_dir': str(bag_dir) if bag_dir else None,
         'trainer': trainer,
     }, indent=2))

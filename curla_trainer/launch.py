@@ -1,9 +1,10 @@
 """`curla train`: resolve one run's parameters and run the graph's nodes as processes.
 
 The one YAML (`curla_trainer/config/curla.yaml`, also read by ros_ws's launch file) gives
-every node's parameters; a preset and the command line override the trainer's; the
-resolved file is written to runs/NAME/params.yaml and every node starts with
-`--params-file` on it, so a run's parameters are on disk next to its results.
+every node's parameters; a preset and the command line override the trainer's, a PPO
+preset (ppo.yaml, `--ppo`) the agent's; the resolved file is written to
+runs/NAME/params.yaml and every node starts with `--params-file` on it, so a run's
+parameters are on disk next to its results.
 
 The four lockstep nodes always run; a run with a bag also runs the recorder node, a
 process of its own. A recorder that dies does not stop the run: it is started again on
@@ -42,6 +43,9 @@ from curla_trainer.trainer import TRAINER_PARAMS
 CONFIG_DIR = Path(__file__).resolve().parent / 'config'
 DEFAULT_PARAMS = CONFIG_DIR / 'curla.yaml'
 PRESETS = CONFIG_DIR / 'presets.yaml'
+PPO_PRESETS = CONFIG_DIR / 'ppo.yaml'
+PPO_BUDGET = 'budget'
+"""A PPO preset's `lr_anneal_steps: budget`: anneal over the trainer's step budget."""
 
 # (node name, module): started in this order, stopped in reverse.
 NODES = (
@@ -262,9 +266,38 @@ def node_params(params: dict, node: str) -> dict:
     return params.setdefault(node, {}).setdefault('ros__parameters', {})
 
 
+def ppo_presets() -> dict[str, dict]:
+    """The PPO presets of ppo.yaml (name -> curla_agent overrides)."""
+    presets = load_yaml(PPO_PRESETS)
+    for name, preset in presets.items():
+        if not isinstance(preset or {}, dict):
+            raise ConfigError(f'{PPO_PRESETS}: preset {name!r} must be a mapping')
+        presets[name] = preset or {}
+    return presets
+
+
+def apply_ppo(params: dict, name: str) -> None:
+    """Set the agent's parameters of PPO preset `name` (`budget` read from the trainer)."""
+    presets = ppo_presets()
+    if name not in presets:
+        raise ConfigError(f'unknown PPO preset {name!r}; valid: {", ".join(presets)}')
+    agent = node_params(params, 'curla_agent')
+    for key, value in presets[name].items():
+        if value == PPO_BUDGET:
+            value = int(node_params(params, 'curla_trainer').get('total_steps') or 0)
+            if value < 1:
+                raise ConfigError(f'PPO preset {name!r} sets {key} over the step budget; '
+                                  'give one (--total-steps N)')
+        agent[key] = value
+
+
 def resolve(base: dict, preset: str | None, overrides: dict, run_dir: Path,
-            bag_dir: Path | None, resume: bool) -> dict:
-    """Base YAML + preset + command-line overrides + the run's paths, as a params file."""
+            bag_dir: Path | None, resume: bool, ppo: str | None = None) -> dict:
+    """Base YAML + presets + command-line overrides + the run's paths, as a params file.
+
+    `preset` overrides the trainer's parameters (presets.yaml), `ppo` the agent's
+    (ppo.yaml), after the command line's so that a preset may read the step budget.
+    """
     params = copy.deepcopy(base)
     trainer = node_params(params, 'curla_trainer')
     recorder = node_params(params, RECORDER[0])
@@ -279,6 +312,8 @@ def resolve(base: dict, preset: str | None, overrides: dict, run_dir: Path,
     trainer.update({k: v for k, v in overrides.items() if v is not None})
     recorder.update({k: trainer.pop(k) for k in RECORDING_PARAMS if k in trainer})
     trainer.update(run_dir=str(run_dir), resume=bool(resume))
+    if ppo:
+        apply_ppo(params, ppo)
     set_bag(params, bag_dir)
     for name in ('laps', 'switch_fraction'):
         trainer[name] = float(trainer.get(name, TRAINER_PARAMS[name]))

@@ -102,6 +102,8 @@ PROTOCOL_KEYS = frozenset({
     'resume', 'checkpoint_dir', 'tensorboard_dir', 'load_on_start', 'policy_file', 'mode',
 })
 ARM_NODES = ('curla_agent', 'curla_trainer')
+ARM_PPO = 'ppo'
+"""An arm's key naming a PPO preset of ppo.yaml (`curla train --ppo`), applied first."""
 
 
 class StudyError(CurlaTrainerError):
@@ -112,8 +114,8 @@ class StudyError(CurlaTrainerError):
 
 
 def load_arms(path: str | os.PathLike | None = None) -> dict[str, dict]:
-    """The arms of `arms.yaml` (name -> {node: overrides}), checked."""
-    from curla_trainer.launch import load_yaml
+    """The arms of `arms.yaml` (name -> {node: overrides, 'ppo': preset}), checked."""
+    from curla_trainer.launch import load_yaml, ppo_presets
 
     path = Path(path or ARMS_FILE)
     arms = load_yaml(path)
@@ -122,9 +124,15 @@ def load_arms(path: str | os.PathLike | None = None) -> dict[str, dict]:
         if not isinstance(arm, dict):
             raise ConfigError(f'{path}: arm {name!r} must be a mapping of node names')
         for node, overrides in arm.items():
+            if node == ARM_PPO:
+                if overrides not in ppo_presets():
+                    raise ConfigError(f'{path}: arm {name!r} names PPO preset {overrides!r}; '
+                                      f'valid: {", ".join(ppo_presets())}')
+                continue
             if node not in ARM_NODES:
                 raise ConfigError(f'{path}: arm {name!r} overrides {node!r}; an arm may '
-                                  f'override {", ".join(ARM_NODES)}')
+                                  f'override {", ".join(ARM_NODES)} and name a {ARM_PPO} '
+                                  'preset')
             if not isinstance(overrides, dict):
                 raise ConfigError(f'{path}: arm {name!r}, {node}: expected a mapping')
             fixed = sorted(set(overrides) & PROTOCOL_KEYS)
@@ -160,8 +168,13 @@ def study_params(agent: str, seed: int, total_steps: int, run_dir: Path, arm: st
         raise ConfigError(f'unknown arm {arm!r}; {arms_file or ARMS_FILE} has '
                           f'{", ".join(arms)}')
     base = launch.load_yaml(launch.DEFAULT_PARAMS)
+    ppo = arms[arm].get(ARM_PPO)
+    if ppo:  # the preset's budget-dependent values need the protocol's budget
+        launch.node_params(base, 'curla_trainer')['total_steps'] = int(total_steps)
+        launch.apply_ppo(base, ppo)
     for node, overrides in arms[arm].items():
-        launch.node_params(base, node).update(overrides)
+        if node != ARM_PPO:
+            launch.node_params(base, node).update(overrides)
     overrides = {
         'agent': agent, 'seed': int(seed), 'total_steps': int(total_steps), 'switch_step': 0,
         'switch_fraction': PAPER_SWITCH_FRACTION, 'eval_every': int(eval_every),

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from curla_trainer import study
+from curla_trainer import launch, study
 from curla_trainer.cli import main
 from curla_trainer.episode import EpisodeRecord
 from curla_trainer.errors import ConfigError
@@ -195,6 +195,24 @@ def test_arms_refuse_protocol_keys_and_other_nodes(tmp_path):
     assert trainer['total_steps'] == 1000 and trainer['agent'] == 'sca'
     with pytest.raises(ConfigError, match='unknown arm'):
         study.study_params('sca', 4, 1000, tmp_path / 'run', 'nope', good)
+    bad.write_text('x:\n  ppo: fastest\n')
+    with pytest.raises(ConfigError, match="PPO preset 'fastest'"):
+        study.load_arms(bad)
+
+
+def test_the_tuned_arm_is_the_tuned_ppo_annealed_over_the_study_budget(tmp_path):
+    params = study.study_params('curla', 1, 2000, tmp_path / 'run', 'tuned')
+    agent = params['curla_agent']['ros__parameters']
+    preset = launch.ppo_presets()['tuned']
+    assert agent['lr_anneal_steps'] == 2000
+    assert {k: agent[k] for k in preset if k != 'lr_anneal_steps'} == {
+        k: v for k, v in preset.items() if k != 'lr_anneal_steps'}
+    # An arm's own overrides come after the preset's.
+    arms = tmp_path / 'arms.yaml'
+    arms.write_text('t:\n  ppo: tuned\n  curla_agent:\n    max_grad_norm: 1.0\n')
+    agent = study.study_params('sca', 1, 2000, tmp_path / 'r2', 't', arms)[
+        'curla_agent']['ros__parameters']
+    assert agent['max_grad_norm'] == 1.0 and agent['bound_coef'] == preset['bound_coef']
 
 
 @pytest.mark.unit

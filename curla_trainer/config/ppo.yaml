@@ -1,0 +1,21 @@
+# `curla train --ppo NAME` (and a study arm's `ppo: NAME`): overrides of curla.yaml's
+# curla_agent parameters, for all three agents. docs/agent.md explains each option;
+# docs/results/learning.md holds the screens behind each change (in-process, stage 1,
+# 150k steps, 3 seeds each).
+paper: {}                 # Table 2 and the reference code: curla.yaml as it is
+tuned:
+  # SB3's and CleanRL's parameterisation: an unbounded linear mean (the env gets clip(a))
+  # and orthogonal init. Against SB3 on the same env it took our PPO past the 60 m curve
+  # in 3 of 3 seeds (6.3k, 43.1k, 5.7k steps) where the default did in 1 of 2.
+  action_distribution: linear
+  weight_init: orthogonal
+  # rl_games' bound loss: a mean outside the box is pulled back. Without it a throttle mean
+  # below the clip parked the car for good (every episode from 79.9k steps on).
+  bound_coef: 0.1
+  # SB3's gradient clipping: with it the last checkpoint drove 3 laps on the empty lap in
+  # 3 of 3 seeds (without it, 2 of 3).
+  max_grad_norm: 0.5
+  # The learning rate falls linearly to 0 over the run's step budget (`budget`: the
+  # trainer's total_steps, so a step budget is needed). Clipped runs that reached 3-lap
+  # evaluations fell back later at a constant rate.
+  lr_anneal_steps: budget

@@ -1,0 +1,64 @@
+"""`curla train --ppo NAME`: the agent's PPO presets (curla_trainer/config/ppo.yaml)."""
+
+import json
+
+import pytest
+import yaml
+
+from curla_agent.ppo.config import PPOConfig
+from curla_trainer import launch
+from curla_trainer.cli import main
+from curla_trainer.errors import ConfigError
+
+
+def resolved(tmp_path, ppo, **overrides):
+    return launch.resolve(launch.load_yaml(launch.DEFAULT_PARAMS), None, overrides,
+                          tmp_path / 'run', None, False, ppo)
+
+
+def agent_of(params):
+    return params['curla_agent']['ros__parameters']
+
+
+@pytest.mark.unit
+def test_tuned_sets_the_agent_options_and_anneals_over_the_step_budget(tmp_path):
+    default = agent_of(resolved(tmp_path, None, total_steps=5000))
+    assert agent_of(resolved(tmp_path, 'paper', total_steps=5000)) == default
+    tuned = agent_of(resolved(tmp_path, 'tuned', total_steps=5000))
+    changed = {k: v for k, v in tuned.items() if default.get(k) != v}
+    assert changed == {'action_distribution': 'linear', 'weight_init': 'orthogonal',
+                       'bound_coef': 0.1, 'max_grad_norm': 0.5, 'lr_anneal_steps': 5000}
+    assert default.get('lr_anneal_steps', 0) == 0  # the paper's constant rate
+    # Every value is a valid PPO option.
+    PPOConfig(**{k: tuned[k] for k in changed})
+
+
+@pytest.mark.unit
+def test_tuned_needs_a_step_budget_and_an_unknown_preset_is_named(tmp_path):
+    with pytest.raises(ConfigError, match='--total-steps'):
+        resolved(tmp_path, 'tuned')  # the default budget is 3,500 episodes
+    with pytest.raises(ConfigError, match="unknown PPO preset 'fast'; valid: paper, tuned"):
+        resolved(tmp_path, 'fast', total_steps=100)
+
+
+@pytest.mark.unit
+def test_resume_refuses_another_ppo(tmp_path, capsys):
+    run = tmp_path / 'r'
+    run.mkdir()
+    (run / 'trainer_state.json').write_text('{}')
+    assert main(['train', '--resume', str(run), '--ppo', 'tuned']) == 1
+    assert '--ppo starts a new run' in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_tuned_run_trains_in_process_and_keeps_its_settings(tmp_path, capsys):
+    code = main(['train', '--in-process', '--ppo', 'tuned', '--run', 't', '--runs-dir',
+                 str(tmp_path), '--total-steps', '300', '--max-episode-steps', '100',
+                 '--seed', '3'])
+    assert code == 0, capsys.readouterr().out
+    run = tmp_path / 't'
+    agent = agent_of(yaml.safe_load((run / 'params.yaml').read_text()))
+    assert agent['lr_anneal_steps'] == 300 and agent['action_distribution'] == 'linear'
+    assert json.loads((run / 'config.json').read_text())['ppo'] == 'tuned'
+    state = json.loads((run / 'trainer_state.json').read_text())['state']
+    assert state['train_steps'] == 300
