@@ -37,3 +37,10 @@ sb3clipanneal:
   # 46k steps and fell to 1.28 laps and a parked car after them.
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 max_grad_norm: 0.5, lr_anneal_steps: 150000}
+sb3clipanneal_w2:
+  # sb3clipanneal with 2 rollout workers stepped round-robin (T = 128 each, an update on
+  # 256 transitions): the same total steps as sb3clipanneal, for the learning check of
+  # the parallel-workers issue (does N = 2 learn as well per step as N = 1?).
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5, lr_anneal_steps: 150000}
+  curla_trainer: {workers: 2}
