@@ -43,8 +43,8 @@ def _register_train(subparsers) -> None:
                         help='paper (3,500 episodes) or quick (whole curriculum, < 15 min)')
     parser.add_argument('--ppo', choices=('paper', 'tuned'), default=None,
                         help="the agent's PPO: paper (Table 2, the default) or tuned (a "
-                             'linear mean, bound loss, gradient clipping, the learning rate '
-                             'annealed over the budget: needs --total-steps; docs/agent.md)')
+                             'linear mean, orthogonal init, bound loss, gradient clipping; '
+                             'docs/agent.md)')
     parser.add_argument('--seed', type=int, help='base seed of episodes and the agent')
     parser.add_argument('--episodes', type=int, help='training episodes (paper: 3,500)')
     parser.add_argument('--switch-episode', type=int, help='curriculum switch (paper: 1,500)')

@@ -44,8 +44,6 @@ CONFIG_DIR = Path(__file__).resolve().parent / 'config'
 DEFAULT_PARAMS = CONFIG_DIR / 'curla.yaml'
 PRESETS = CONFIG_DIR / 'presets.yaml'
 PPO_PRESETS = CONFIG_DIR / 'ppo.yaml'
-PPO_BUDGET = 'budget'
-"""A PPO preset's `lr_anneal_steps: budget`: anneal over the trainer's step budget."""
 
 # (node name, module): started in this order, stopped in reverse.
 NODES = (
@@ -277,18 +275,11 @@ def ppo_presets() -> dict[str, dict]:
 
 
 def apply_ppo(params: dict, name: str) -> None:
-    """Set the agent's parameters of PPO preset `name` (`budget` read from the trainer)."""
+    """Set the agent's parameters of PPO preset `name`."""
     presets = ppo_presets()
     if name not in presets:
         raise ConfigError(f'unknown PPO preset {name!r}; valid: {", ".join(presets)}')
-    agent = node_params(params, 'curla_agent')
-    for key, value in presets[name].items():
-        if value == PPO_BUDGET:
-            value = int(node_params(params, 'curla_trainer').get('total_steps') or 0)
-            if value < 1:
-                raise ConfigError(f'PPO preset {name!r} sets {key} over the step budget; '
-                                  'give one (--total-steps N)')
-        agent[key] = value
+    node_params(params, 'curla_agent').update(presets[name])
 
 
 def resolve(base: dict, preset: str | None, overrides: dict, run_dir: Path,
@@ -296,7 +287,7 @@ def resolve(base: dict, preset: str | None, overrides: dict, run_dir: Path,
     """Base YAML + presets + command-line overrides + the run's paths, as a params file.
 
     `preset` overrides the trainer's parameters (presets.yaml), `ppo` the agent's
-    (ppo.yaml), after the command line's so that a preset may read the step budget.
+    (ppo.yaml).
     """
     params = copy.deepcopy(base)
     trainer = node_params(params, 'curla_trainer')

@@ -168,10 +168,8 @@ def study_params(agent: str, seed: int, total_steps: int, run_dir: Path, arm: st
         raise ConfigError(f'unknown arm {arm!r}; {arms_file or ARMS_FILE} has '
                           f'{", ".join(arms)}')
     base = launch.load_yaml(launch.DEFAULT_PARAMS)
-    ppo = arms[arm].get(ARM_PPO)
-    if ppo:  # the preset's budget-dependent values need the protocol's budget
-        launch.node_params(base, 'curla_trainer')['total_steps'] = int(total_steps)
-        launch.apply_ppo(base, ppo)
+    if arms[arm].get(ARM_PPO):
+        launch.apply_ppo(base, arms[arm][ARM_PPO])
     for node, overrides in arms[arm].items():
         if node != ARM_PPO:
             launch.node_params(base, node).update(overrides)

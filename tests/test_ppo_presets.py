@@ -21,22 +21,22 @@ def agent_of(params):
 
 
 @pytest.mark.unit
-def test_tuned_sets_the_agent_options_and_anneals_over_the_step_budget(tmp_path):
-    default = agent_of(resolved(tmp_path, None, total_steps=5000))
-    assert agent_of(resolved(tmp_path, 'paper', total_steps=5000)) == default
-    tuned = agent_of(resolved(tmp_path, 'tuned', total_steps=5000))
+def test_tuned_sets_only_the_agent_options_it_names(tmp_path):
+    default = agent_of(resolved(tmp_path, None))
+    assert agent_of(resolved(tmp_path, 'paper')) == default
+    tuned = agent_of(resolved(tmp_path, 'tuned'))
     changed = {k: v for k, v in tuned.items() if default.get(k) != v}
     assert changed == {'action_distribution': 'linear', 'weight_init': 'orthogonal',
-                       'bound_coef': 0.1, 'max_grad_norm': 0.5, 'lr_anneal_steps': 5000}
-    assert default.get('lr_anneal_steps', 0) == 0  # the paper's constant rate
+                       'bound_coef': 0.1, 'max_grad_norm': 0.5}
     # Every value is a valid PPO option.
     PPOConfig(**{k: tuned[k] for k in changed})
+    # The trainer's parameters are the preset's business no more than the run's.
+    assert (resolved(tmp_path, 'tuned')['curla_trainer']
+            == resolved(tmp_path, None)['curla_trainer'])
 
 
 @pytest.mark.unit
-def test_tuned_needs_a_step_budget_and_an_unknown_preset_is_named(tmp_path):
-    with pytest.raises(ConfigError, match='--total-steps'):
-        resolved(tmp_path, 'tuned')  # the default budget is 3,500 episodes
+def test_an_unknown_preset_is_named(tmp_path):
     with pytest.raises(ConfigError, match="unknown PPO preset 'fast'; valid: paper, tuned"):
         resolved(tmp_path, 'fast', total_steps=100)
 
@@ -58,7 +58,7 @@ def test_a_tuned_run_trains_in_process_and_keeps_its_settings(tmp_path, capsys):
     assert code == 0, capsys.readouterr().out
     run = tmp_path / 't'
     agent = agent_of(yaml.safe_load((run / 'params.yaml').read_text()))
-    assert agent['lr_anneal_steps'] == 300 and agent['action_distribution'] == 'linear'
+    assert agent['max_grad_norm'] == 0.5 and agent['action_distribution'] == 'linear'
     assert json.loads((run / 'config.json').read_text())['ppo'] == 'tuned'
     state = json.loads((run / 'trainer_state.json').read_text())['state']
     assert state['train_steps'] == 300

@@ -200,13 +200,11 @@ def test_arms_refuse_protocol_keys_and_other_nodes(tmp_path):
         study.load_arms(bad)
 
 
-def test_the_tuned_arm_is_the_tuned_ppo_annealed_over_the_study_budget(tmp_path):
+def test_the_tuned_arm_is_the_tuned_ppo_preset(tmp_path):
     params = study.study_params('curla', 1, 2000, tmp_path / 'run', 'tuned')
     agent = params['curla_agent']['ros__parameters']
     preset = launch.ppo_presets()['tuned']
-    assert agent['lr_anneal_steps'] == 2000
-    assert {k: agent[k] for k in preset if k != 'lr_anneal_steps'} == {
-        k: v for k, v in preset.items() if k != 'lr_anneal_steps'}
+    assert preset and {k: agent[k] for k in preset} == preset
     # An arm's own overrides come after the preset's.
     arms = tmp_path / 'arms.yaml'
     arms.write_text('t:\n  ppo: tuned\n  curla_agent:\n    max_grad_norm: 1.0\n')

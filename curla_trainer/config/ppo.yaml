@@ -15,7 +15,6 @@ tuned:
   # SB3's gradient clipping: with it the last checkpoint drove 3 laps on the empty lap in
   # 3 of 3 seeds (without it, 2 of 3).
   max_grad_norm: 0.5
-  # The learning rate falls linearly to 0 over the run's step budget (`budget`: the
-  # trainer's total_steps, so a step budget is needed). Clipped runs that reached 3-lap
-  # evaluations fell back later at a constant rate.
-  lr_anneal_steps: budget
+  # Not adopted: the learning rate annealed to 0 over the budget (`lr_anneal_steps`, screen
+  # sb3clipanneal): the last checkpoint drove 3 laps in 2 of 3 seeds, the third fell back
+  # to 0.26 laps after a 3-lap evaluation at 17k steps.
