@@ -123,16 +123,6 @@ def test_the_agent_hears_of_the_idle_workers_by_number():
     assert idle_workers(slots) == '1,2'
 
 
-def test_the_recorder_must_read_every_topic_of_the_bag():
-    from curla_trainer.ros.trainer_workers import RECORDER_NODE, recorder_on_every_topic
-
-    seen = {'/odom': [RECORDER_NODE], '/vehicle/control': ['curla_sim']}
-    assert not recorder_on_every_topic(seen)     # seen on odom, not yet on control
-    seen['/vehicle/control'].append(RECORDER_NODE)
-    assert recorder_on_every_topic(seen)
-    assert not recorder_on_every_topic({**seen, '/clock': []})
-
-
 def test_a_silent_remote_worker_is_lost_in_any_phase_that_waits_on_it_and_a_local_one_never():
     slot = Slot(worker_names(1, 2))
     slot.set_phase(Phase.IDLE, now=0.0)

@@ -91,7 +91,6 @@ from curla_trainer.ros.trainer_workers import (
     agent_parameters,
     idle_workers,
     probe_due,
-    recorder_on_every_topic,
     recorder_readers,
     sim_parameters,
     waiting_line,
@@ -441,14 +440,7 @@ class TrainerNode(Node):
         return all((own[topic].get_subscription_count() if topic in own
                     else self.count_subscribers(topic)) >= readers
                    for topic, readers in recorder_readers(s.names for s in self.slots)
-                   ) and self._recorder_on_every_topic()
-
-    def _recorder_on_every_topic(self) -> bool:
-        """The recorder reads every topic of the bag (`recorder_on_every_topic`)."""
-        names = recorded_topic_names(workers=len(self.slots))
-        return recorder_on_every_topic({topic: [info.node_name for info in
-                                                self.get_subscriptions_info_by_topic(topic)]
-                                        for topic in names})
+                   ) and all(self._readers().values())
 
     def _recording_ready(self, lockstep: bool, now: float) -> bool:
         """No bag, the recorder is there, or it was waited for `recorder_wait_s` in vain."""
@@ -478,7 +470,13 @@ class TrainerNode(Node):
             return self._recorder_restarts
 
     def _readers(self) -> dict[str, frozenset]:
-        """The GIDs of the recorder's readers on every topic of the bag."""
+        """The GIDs of the recorder's readers on every topic of the bag.
+
+        The graph learns of each of the recorder's subscriptions on its own, and under load
+        they come seconds apart: a recorder seen on some topics may not yet read the others
+        (a run's first controls were missing from its bag that way), so a recorder is ready
+        only with a reader on each.
+        """
         return {topic: frozenset(bytes(info.endpoint_gid) for info in
                                  self.get_subscriptions_info_by_topic(topic)
                                  if info.node_name == RECORDER_NODE)

@@ -96,16 +96,6 @@ ENCODER_NODE = 'curla_encoder'
 """A worker's encoder node's name (its sim's is the trainer's `sim_node`)."""
 
 
-def recorder_on_every_topic(readers: dict[str, list[str]], recorder: str = RECORDER_NODE) -> bool:
-    """Every topic of `readers` (topic -> the node names of its readers) has the recorder.
-
-    The graph learns of each of the recorder's subscriptions on its own, and under load
-    they come seconds apart: a recorder seen on some topics may not yet read the others
-    (a run's first controls were missing from its bag that way).
-    """
-    return all(recorder in names for names in readers.values())
-
-
 def sim_parameters(plan) -> list[tuple[str, object]]:
     """The sim parameters of a planned episode (set before its reset)."""
     return [('seed', int(plan.seed)), ('traffic', plan.traffic),
