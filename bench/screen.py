@@ -10,7 +10,15 @@ from the lap start) on the empty training lap, with 20 cars, on `oval`, `chicane
 `righty` (the shipped clockwise track file), and each summary is written there as
 eval_<block>.json.
 
+`--continue-from ARM0` starts each seed from the end of arm ARM0's run of that seed instead
+of from scratch: the run directory is copied (checkpoints, trainer state, metrics), the new
+arm's overrides are written into the copy's params.yaml, and the copy is resumed to the new
+`--total-steps`. With ARM0's switch at its old budget, the steps past it are stage 2: this
+is how a stage-1 policy is screened in traffic. The copy's metrics.csv keeps ARM0's rows.
+
     .venv/bin/python bench/screen.py --arm sb3param --seeds 0 1 --jobs 2 --final-eval
+    .venv/bin/python bench/screen.py --arm sb3boundclip_traffic --continue-from sb3boundclip \
+        --total-steps 250000 --seeds 0 1 2 --final-eval
 """
 
 import argparse
@@ -61,6 +69,21 @@ def curla(*args: str) -> list[str]:
     return [sys.executable, '-m', 'curla_trainer.cli', *args]
 
 
+def continue_run(source: Path, run_dir: Path, arm: dict) -> None:
+    """Copy the run `source` to `run_dir` with the arm's overrides in its params.yaml.
+
+    The paths in the copy's params.yaml are the source's; `curla train --resume` sets them
+    to the copy's own.
+    """
+    if not (source / 'trainer_state.json').exists():
+        raise ConfigError(f'{source} has no trainer_state.json: nothing to continue from')
+    shutil.copytree(source, run_dir, ignore=shutil.ignore_patterns('tb', 'figures'))
+    params = launch.load_yaml(run_dir / 'params.yaml')
+    for node, overrides in arm.items():
+        launch.node_params(params, node).update(overrides)
+    (run_dir / 'params.yaml').write_text(yaml.safe_dump(params))
+
+
 def run_seed(args, seed: int) -> int:
     """Train (or resume) one seed, then copy its files and run the final evaluation."""
     name = f'{args.arm}-s{seed}'
@@ -68,6 +91,9 @@ def run_seed(args, seed: int) -> int:
     out = Path(args.out) / args.arm / f'seed{seed}'
     log = Path(args.runs_dir) / f'{name}.log'
     run_dir.parent.mkdir(parents=True, exist_ok=True)
+    if args.continue_from and not run_dir.exists():
+        continue_run(Path(args.runs_dir) / f'{args.continue_from}-s{seed}', run_dir,
+                     load_arms(Path(args.arms))[args.arm])
     if (run_dir / 'trainer_state.json').exists():
         cmd = curla('train', '--in-process', '--resume', str(run_dir),
                     '--total-steps', str(args.total_steps))
@@ -182,6 +208,8 @@ def main(argv=None) -> int:
     parser.add_argument('--switch-step', type=int, default=None,
                         help='curriculum switch (default: the budget, stage 1 only)')
     parser.add_argument('--eval-every-steps', type=int, default=15_000)
+    parser.add_argument('--continue-from', metavar='ARM0',
+                        help="start each seed from the end of ARM0's run of that seed")
     parser.add_argument('--jobs', type=int, default=2)
     parser.add_argument('--final-eval', action='store_true')
     parser.add_argument('--runs-dir', default=str(ROOT / 'runs' / 'screens'))

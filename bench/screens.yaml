@@ -44,3 +44,11 @@ sb3clipanneal_w2:
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 max_grad_norm: 0.5, lr_anneal_steps: 150000}
   curla_trainer: {workers: 2}
+sb3boundclip_traffic:
+  # sb3boundclip's stage-1 policies (150k steps) trained on in stage 2 (20 cars, eq 9's
+  # collision penalty) with a collision ending the training episode (`end_on_collision`):
+  # `--continue-from sb3boundclip --total-steps 250000`. In traffic they drove 3 laps by
+  # pushing through the cars, 258-280 collisions per km.
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5}
+  curla_trainer: {end_on_collision: true}

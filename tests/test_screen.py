@@ -42,3 +42,24 @@ def test_first_lap_and_stability_follow_the_evaluations(tmp_path):
     assert len(table) == 2 + 3
     assert table[2].startswith('| a | 0 | 4,500 | 1,500 |') and '| yes |' in table[2]
     assert '3.00 (56) / - /' in table[2] and '| never |' in table[4]
+
+
+def test_a_continued_seed_is_a_copy_with_the_new_arms_overrides(tmp_path):
+    import yaml
+
+    source, run_dir = tmp_path / 'a-s0', tmp_path / 'b-s0'
+    (source / 'checkpoints').mkdir(parents=True)
+    (source / 'checkpoints' / 'agent.pt').write_bytes(b'weights')
+    (source / 'trainer_state.json').write_text('{}')
+    (source / 'tb').mkdir()
+    (source / 'params.yaml').write_text(yaml.safe_dump(
+        {'curla_trainer': {'ros__parameters': {'end_on_collision': False, 'seed': 0}},
+         'curla_agent': {'ros__parameters': {'bound_coef': 0.1}}}))
+    screen.continue_run(source, run_dir, {'curla_trainer': {'end_on_collision': True}})
+    params = yaml.safe_load((run_dir / 'params.yaml').read_text())
+    assert params['curla_trainer']['ros__parameters'] == {'end_on_collision': True, 'seed': 0}
+    assert params['curla_agent']['ros__parameters'] == {'bound_coef': 0.1}
+    assert (run_dir / 'checkpoints' / 'agent.pt').read_bytes() == b'weights'
+    assert not (run_dir / 'tb').exists()
+    with pytest.raises(screen.ConfigError, match='nothing to continue from'):
+        screen.continue_run(tmp_path / 'missing', tmp_path / 'c-s0', {})
