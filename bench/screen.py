@@ -84,6 +84,17 @@ def continue_run(source: Path, run_dir: Path, arm: dict) -> None:
     (run_dir / 'params.yaml').write_text(yaml.safe_dump(params))
 
 
+def trained_steps(run_dir: Path) -> int:
+    """The training steps a run's last checkpoint holds (0 without one)."""
+    import json
+
+    try:
+        return int(json.loads((run_dir / 'trainer_state.json').read_text())
+                   ['state']['train_steps'])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0
+
+
 def run_seed(args, seed: int) -> int:
     """Train (or resume) one seed, then copy its files and run the final evaluation."""
     name = f'{args.arm}-s{seed}'
@@ -94,7 +105,9 @@ def run_seed(args, seed: int) -> int:
     if args.continue_from and not run_dir.exists():
         continue_run(Path(args.runs_dir) / f'{args.continue_from}-s{seed}', run_dir,
                      load_arms(Path(args.arms))[args.arm])
-    if (run_dir / 'trainer_state.json').exists():
+    if trained_steps(run_dir) >= args.total_steps and (out / 'metrics.csv').exists():
+        cmd = None  # trained and copied: only final evaluations may be missing
+    elif (run_dir / 'trainer_state.json').exists():
         cmd = curla('train', '--in-process', '--resume', str(run_dir),
                     '--total-steps', str(args.total_steps))
     else:
@@ -106,15 +119,16 @@ def run_seed(args, seed: int) -> int:
                     '--seed', str(seed), '--total-steps', str(args.total_steps),
                     '--switch-step', str(switch),
                     '--eval-every-steps', str(args.eval_every_steps))
-    print(f'{name}: {" ".join(cmd[2:])} (log {log})', flush=True)
-    with open(log, 'a') as fh:
-        code = subprocess.call(cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT)
-    if code != 0:
-        print(f'{name}: curla train exited {code}; see {log}', flush=True)
-        return code
-    out.mkdir(parents=True, exist_ok=True)
-    for file in ('metrics.csv', 'params.yaml'):
-        shutil.copy2(run_dir / file, out / file)
+    if cmd is not None:
+        print(f'{name}: {" ".join(cmd[2:])} (log {log})', flush=True)
+        with open(log, 'a') as fh:
+            code = subprocess.call(cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT)
+        if code != 0:
+            print(f'{name}: curla train exited {code}; see {log}', flush=True)
+            return code
+        out.mkdir(parents=True, exist_ok=True)
+        for file in ('metrics.csv', 'params.yaml'):
+            shutil.copy2(run_dir / file, out / file)
     if args.final_eval:
         for block, (extra, episodes) in FINAL_BLOCKS.items():
             target = out / f'eval_{block}.json'

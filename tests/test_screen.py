@@ -63,3 +63,25 @@ def test_a_continued_seed_is_a_copy_with_the_new_arms_overrides(tmp_path):
     assert not (run_dir / 'tb').exists()
     with pytest.raises(screen.ConfigError, match='nothing to continue from'):
         screen.continue_run(tmp_path / 'missing', tmp_path / 'c-s0', {})
+
+
+def test_a_seed_trained_to_the_budget_and_copied_is_not_resumed_again(tmp_path, monkeypatch):
+    import argparse
+
+    run_dir, out = tmp_path / 'runs' / 'a-s0', tmp_path / 'out' / 'a' / 'seed0'
+    run_dir.mkdir(parents=True)
+    out.mkdir(parents=True)
+    (run_dir / 'trainer_state.json').write_text(json.dumps({'state': {'train_steps': 500}}))
+    (out / 'metrics.csv').write_text('copied\n')
+    calls = []
+    monkeypatch.setattr(screen.subprocess, 'call', lambda cmd, **kw: calls.append(cmd) or 0)
+    args = argparse.Namespace(arm='a', runs_dir=str(tmp_path / 'runs'), out=str(tmp_path / 'out'),
+                              total_steps=500, final_eval=False, continue_from=None)
+    assert screen.run_seed(args, 0) == 0
+    assert calls == [] and (out / 'metrics.csv').read_text() == 'copied\n'
+    args.total_steps = 600  # a larger budget resumes it
+    (run_dir / 'metrics.csv').write_text('resumed\n')
+    (run_dir / 'params.yaml').write_text('{}\n')
+    assert screen.run_seed(args, 0) == 0
+    assert '--resume' in calls[0] and (out / 'metrics.csv').read_text() == 'resumed\n'
+    assert screen.trained_steps(tmp_path / 'nowhere') == 0
