@@ -37,7 +37,8 @@ sys.path.insert(0, str(ROOT))
 
 from curla_trainer import launch  # noqa: E402
 from curla_trainer.errors import ConfigError  # noqa: E402
-from curla_trainer.study import load_arms  # noqa: E402
+from curla_trainer.study import apply_arm, load_arms  # noqa: E402
+from curla_trainer.trainer import STATE_FILE  # noqa: E402
 
 ARMS_FILE = Path(__file__).resolve().parent / 'screens.yaml'
 FINAL_BLOCKS = {
@@ -59,8 +60,7 @@ def arm_params(arm: str, arms_file: Path = ARMS_FILE) -> dict:
     if arm not in arms:
         raise ConfigError(f'unknown arm {arm!r}; {arms_file} has {", ".join(arms)}')
     params = copy.deepcopy(launch.load_yaml(launch.DEFAULT_PARAMS))
-    for node, overrides in arms[arm].items():
-        launch.node_params(params, node).update(overrides)
+    apply_arm(params, arms[arm])
     return params
 
 
@@ -75,12 +75,11 @@ def continue_run(source: Path, run_dir: Path, arm: dict) -> None:
     The paths in the copy's params.yaml are the source's; `curla train --resume` sets them
     to the copy's own.
     """
-    if not (source / 'trainer_state.json').exists():
-        raise ConfigError(f'{source} has no trainer_state.json: nothing to continue from')
+    if not (source / STATE_FILE).exists():
+        raise ConfigError(f'{source} has no {STATE_FILE}: nothing to continue from')
     shutil.copytree(source, run_dir, ignore=shutil.ignore_patterns('tb', 'figures'))
     params = launch.load_yaml(run_dir / 'params.yaml')
-    for node, overrides in arm.items():
-        launch.node_params(params, node).update(overrides)
+    apply_arm(params, arm)
     (run_dir / 'params.yaml').write_text(yaml.safe_dump(params))
 
 
@@ -89,7 +88,7 @@ def trained_steps(run_dir: Path) -> int:
     import json
 
     try:
-        return int(json.loads((run_dir / 'trainer_state.json').read_text())
+        return int(json.loads((run_dir / STATE_FILE).read_text())
                    ['state']['train_steps'])
     except (OSError, ValueError, KeyError, TypeError):
         return 0
@@ -107,7 +106,7 @@ def run_seed(args, seed: int) -> int:
                      load_arms(Path(args.arms))[args.arm])
     if trained_steps(run_dir) >= args.total_steps and (out / 'metrics.csv').exists():
         cmd = None  # trained and copied: only final evaluations may be missing
-    elif (run_dir / 'trainer_state.json').exists():
+    elif (run_dir / STATE_FILE).exists():
         cmd = curla('train', '--in-process', '--resume', str(run_dir),
                     '--total-steps', str(args.total_steps))
     else:

@@ -119,15 +119,17 @@ def load_arms(path: str | os.PathLike | None = None) -> dict[str, dict]:
 
     path = Path(path or ARMS_FILE)
     arms = load_yaml(path)
+    presets = None
     for name, arm in arms.items():
         arm = arm or {}
         if not isinstance(arm, dict):
             raise ConfigError(f'{path}: arm {name!r} must be a mapping of node names')
         for node, overrides in arm.items():
             if node == ARM_PPO:
-                if overrides not in ppo_presets():
+                presets = presets or ppo_presets()
+                if overrides not in presets:
                     raise ConfigError(f'{path}: arm {name!r} names PPO preset {overrides!r}; '
-                                      f'valid: {", ".join(ppo_presets())}')
+                                      f'valid: {", ".join(presets)}')
                 continue
             if node not in ARM_NODES:
                 raise ConfigError(f'{path}: arm {name!r} overrides {node!r}; an arm may '
@@ -141,6 +143,17 @@ def load_arms(path: str | os.PathLike | None = None) -> dict[str, dict]:
                                   'fixes those for every arm')
         arms[name] = arm
     return arms
+
+
+def apply_arm(params: dict, arm: dict) -> None:
+    """Write an arm of `load_arms` into a params mapping: its PPO preset, then its overrides."""
+    from curla_trainer import launch
+
+    if arm.get(ARM_PPO):
+        launch.apply_ppo(params, arm[ARM_PPO])
+    for node, overrides in arm.items():
+        if node != ARM_PPO:
+            launch.node_params(params, node).update(overrides)
 
 
 def run_name(arm: str, agent: str, seed: int) -> str:
@@ -168,11 +181,7 @@ def study_params(agent: str, seed: int, total_steps: int, run_dir: Path, arm: st
         raise ConfigError(f'unknown arm {arm!r}; {arms_file or ARMS_FILE} has '
                           f'{", ".join(arms)}')
     base = launch.load_yaml(launch.DEFAULT_PARAMS)
-    if arms[arm].get(ARM_PPO):
-        launch.apply_ppo(base, arms[arm][ARM_PPO])
-    for node, overrides in arms[arm].items():
-        if node != ARM_PPO:
-            launch.node_params(base, node).update(overrides)
+    apply_arm(base, arms[arm])
     overrides = {
         'agent': agent, 'seed': int(seed), 'total_steps': int(total_steps), 'switch_step': 0,
         'switch_fraction': PAPER_SWITCH_FRACTION, 'eval_every': int(eval_every),

@@ -85,3 +85,14 @@ def test_a_seed_trained_to_the_budget_and_copied_is_not_resumed_again(tmp_path, 
     assert screen.run_seed(args, 0) == 0
     assert '--resume' in calls[0] and (out / 'metrics.csv').read_text() == 'resumed\n'
     assert screen.trained_steps(tmp_path / 'nowhere') == 0
+
+
+def test_a_screen_arm_may_name_a_ppo_preset_as_a_study_arm_does(tmp_path):
+    from curla_trainer.launch import ppo_presets
+
+    arms = tmp_path / 'arms.yaml'
+    arms.write_text('t:\n  ppo: tuned\n  curla_trainer:\n    end_on_collision: true\n')
+    params = screen.arm_params('t', arms)
+    agent = params['curla_agent']['ros__parameters']
+    assert {k: agent[k] for k in ppo_presets()['tuned']} == ppo_presets()['tuned']
+    assert params['curla_trainer']['ros__parameters']['end_on_collision'] is True
