@@ -38,7 +38,7 @@ sys.path.insert(0, str(ROOT))
 from curla_trainer import launch  # noqa: E402
 from curla_trainer.errors import ConfigError  # noqa: E402
 from curla_trainer.study import apply_arm, load_arms  # noqa: E402
-from curla_trainer.trainer import STATE_FILE  # noqa: E402
+from curla_trainer.trainer import STATE_FILE, saved_curriculum  # noqa: E402
 
 ARMS_FILE = Path(__file__).resolve().parent / 'screens.yaml'
 FINAL_BLOCKS = {
@@ -85,13 +85,8 @@ def continue_run(source: Path, run_dir: Path, arm: dict) -> None:
 
 def trained_steps(run_dir: Path) -> int:
     """The training steps a run's last checkpoint holds (0 without one)."""
-    import json
-
-    try:
-        return int(json.loads((run_dir / STATE_FILE).read_text())
-                   ['state']['train_steps'])
-    except (OSError, ValueError, KeyError, TypeError):
-        return 0
+    saved = saved_curriculum(run_dir)
+    return 0 if saved is None else saved.state.train_steps
 
 
 def run_seed(args, seed: int) -> int:

@@ -10,6 +10,7 @@ import argparse
 from curla_sim.track import DEFAULT_TRACK
 from curla_trainer.metrics import METRICS_FILE
 from curla_trainer.study_commands import _register_study
+from curla_trainer.trainer import STATE_FILE
 
 
 def register(subparsers) -> None:
@@ -116,8 +117,8 @@ def _train(args) -> int:
                           '(--episodes, --total-steps) and the evaluation cadence may change')
     if args.resume:
         run_dir = Path(args.resume)
-        if not (run_dir / 'trainer_state.json').exists():
-            raise ConfigError(f'{run_dir} has no trainer_state.json (no checkpoint yet); '
+        if not (run_dir / STATE_FILE).exists():
+            raise ConfigError(f'{run_dir} has no {STATE_FILE} (no checkpoint yet); '
                               'start it again without --resume')
         base = launch.load_yaml(run_dir / 'params.yaml')
         name = run_dir.name

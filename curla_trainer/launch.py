@@ -38,7 +38,7 @@ from pathlib import Path
 import yaml
 
 from curla_trainer.errors import ConfigError
-from curla_trainer.trainer import TRAINER_PARAMS
+from curla_trainer.trainer import STATE_FILE, TRAINER_PARAMS
 
 CONFIG_DIR = Path(__file__).resolve().parent / 'config'
 DEFAULT_PARAMS = CONFIG_DIR / 'curla.yaml'
@@ -654,7 +654,7 @@ def run_graph(params: dict, run_dir: Path, poll: float = 0.5, echo=progress_filt
                 restarts.append(died)
                 _write_restarts(run_dir, restarts)
                 graph_restarts = [r for r in restarts if r['node'] != RECORDER[0]]
-                checkpoint = (run_dir / 'trainer_state.json').exists()
+                checkpoint = (run_dir / STATE_FILE).exists()
                 lines = '\n  '.join(died['last_lines'])
                 print(f'curla train: node {died["node"]} exited ({died["code"]}); last lines '
                       f'of {died["log"]}:\n  {lines}', file=sys.stderr)

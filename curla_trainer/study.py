@@ -57,6 +57,7 @@ from curla_trainer.curriculum import AGENTS, PAPER_SWITCH_FRACTION
 from curla_trainer.episode import EpisodeRecord
 from curla_trainer.errors import ConfigError, CurlaTrainerError
 from curla_trainer.metrics import METRICS_FILE
+from curla_trainer.trainer import STATE_FILE, saved_curriculum
 
 AGENT_ORDER = ('sca', 'onefold', 'curla')
 """Table and legend order: the paper's baseline, then One-Fold CL, then CuRLA."""
@@ -323,7 +324,8 @@ def run(agent: str, seed: int, total_steps: int, arm: str = 'paper',
     from curla_trainer.inprocess import train
 
     run_dir = Path(runs_dir) / run_name(arm, agent, seed)
-    resume = (run_dir / 'trainer_state.json').exists()
+    saved_run = saved_curriculum(run_dir)
+    resume = saved_run is not None
     params = study_params(agent, seed, total_steps, run_dir, arm, arms_file, eval_every,
                           max_episode_steps, resume)
     trainer = launch.node_params(params, 'curla_trainer')
@@ -334,10 +336,9 @@ def run(agent: str, seed: int, total_steps: int, arm: str = 'paper',
             raise StudyError(f'{run_dir} was started with other parameters ('
                              + '; '.join(differ) + '); give the same options, or move the '
                              'run away to start it again')
-        state = json.loads((run_dir / 'trainer_state.json').read_text()).get('state', {})
-        echo(f'curla study: resuming {run_dir} from its last checkpoint (trainer_state.json: '
-             f'{state.get("train_done", 0)} training episodes, {state.get("train_steps", 0)} '
-             'steps)')
+        state = saved_run.state
+        echo(f'curla study: resuming {run_dir} from its last checkpoint ({STATE_FILE}: '
+             f'{state.train_done} training episodes, {state.train_steps} steps)')
         old_budget = launch.node_params(saved, 'curla_trainer').get('total_steps')
         if old_budget != total_steps:
             echo(f'curla study: budget {old_budget} -> {total_steps} steps')

@@ -269,6 +269,21 @@ class _Episode:
     """States fed so far."""
 
 
+def saved_curriculum(run_dir: str | os.PathLike,
+                     track_length_m: float | None = None) -> Curriculum | None:
+    """A run's last checkpoint of the curriculum (its trainer_state.json), None without one.
+
+    A file that is not a trainer state is a ConfigError naming it.
+    """
+    path = Path(run_dir) / STATE_FILE
+    if not path.exists():
+        return None
+    try:
+        return Curriculum.from_json(path.read_text(), track_length_m=track_length_m)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f'{path} is not a trainer state ({type(exc).__name__}: {exc})') from exc
+
+
 class TrainerCore:
     """Curriculum + episode rules + reward + metrics for one run (`config.workers` loops)."""
 
@@ -300,10 +315,9 @@ class TrainerCore:
         `CurriculumState.lost_episodes`); the run goes on with fresh episodes.
         """
         run_dir = Path(run_dir)
-        path = run_dir / STATE_FILE
-        if not path.exists():
+        saved = saved_curriculum(run_dir, track_length_m)
+        if saved is None:
             raise ConfigError(f'{run_dir} has no {STATE_FILE}; nothing to resume')
-        saved = Curriculum.from_json(path.read_text(), track_length_m=track_length_m)
         if saved.agent.name != config.agent:
             raise ConfigError(f'{run_dir} trains {saved.agent.name!r}, not {config.agent!r}')
         # Counters and stage come from the saved state, the schedule from `config`, so a

@@ -483,3 +483,18 @@ def test_end_on_collision_ends_training_with_the_failure_reward_and_evaluation_d
     # the trainer's params reach the rule
     assert trainer_config({'end_on_collision': True}).rules.end_on_collision
     assert not trainer_config({}).rules.end_on_collision
+
+
+def test_a_runs_saved_curriculum_is_read_back_or_none_or_a_clear_error(tmp_path):
+    from curla_trainer.trainer import STATE_FILE, saved_curriculum
+
+    assert saved_curriculum(tmp_path) is None
+    cur = Curriculum.from_name('onefold', CurriculumConfig(total_steps=1000))
+    cur.report(0, False, 0.0, steps=321)
+    (tmp_path / STATE_FILE).write_text(cur.to_json())
+    again = saved_curriculum(tmp_path)
+    state = again.state
+    assert (again.agent.name, state.train_steps, state.train_done) == ('onefold', 321, 1)
+    (tmp_path / STATE_FILE).write_text('{"version": 1, "agent"')
+    with pytest.raises(ConfigError, match=f'{STATE_FILE} is not a trainer state'):
+        saved_curriculum(tmp_path)

@@ -71,7 +71,11 @@ def test_a_seed_trained_to_the_budget_and_copied_is_not_resumed_again(tmp_path, 
     run_dir, out = tmp_path / 'runs' / 'a-s0', tmp_path / 'out' / 'a' / 'seed0'
     run_dir.mkdir(parents=True)
     out.mkdir(parents=True)
-    (run_dir / 'trainer_state.json').write_text(json.dumps({'state': {'train_steps': 500}}))
+    from curla_trainer.curriculum import Curriculum, CurriculumConfig
+
+    cur = Curriculum.from_name('curla', CurriculumConfig(total_steps=500))
+    cur.report(0, False, 0.0, steps=500)
+    (run_dir / 'trainer_state.json').write_text(cur.to_json())
     (out / 'metrics.csv').write_text('copied\n')
     calls = []
     monkeypatch.setattr(screen.subprocess, 'call', lambda cmd, **kw: calls.append(cmd) or 0)
