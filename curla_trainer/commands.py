@@ -8,6 +8,7 @@ come here: `train` and `graph` (the trainer side), `bag` (the recording side).
 import argparse
 
 from curla_sim.track import DEFAULT_TRACK
+from curla_trainer import launch
 from curla_trainer.metrics import METRICS_FILE
 from curla_trainer.study_commands import _register_study
 from curla_trainer.trainer import STATE_FILE
@@ -40,9 +41,9 @@ def _register_train(subparsers) -> None:
     parser.add_argument('--agent', choices=('curla', 'onefold', 'sca'), default=None,
                         help='curriculum agent (default from the params file: curla)')
     parser.add_argument('--run', metavar='NAME', help='run name (default AGENT-YYYYmmdd-HHMMSS)')
-    parser.add_argument('--preset', choices=('paper', 'quick'), default=None,
+    parser.add_argument('--preset', choices=tuple(launch.load_yaml(launch.PRESETS)), default=None,
                         help='paper (3,500 episodes) or quick (whole curriculum, < 15 min)')
-    parser.add_argument('--ppo', choices=('paper', 'tuned'), default=None,
+    parser.add_argument('--ppo', choices=tuple(launch.ppo_presets()), default=None,
                         help="the agent's PPO: paper (Table 2, the default) or tuned (a "
                              'linear mean, orthogonal init, bound loss, gradient clipping; '
                              'docs/agent.md)')

@@ -62,3 +62,16 @@ def test_a_tuned_run_trains_in_process_and_keeps_its_settings(tmp_path, capsys):
     assert json.loads((run / 'config.json').read_text())['ppo'] == 'tuned'
     state = json.loads((run / 'trainer_state.json').read_text())['state']
     assert state['train_steps'] == 300
+
+
+def test_the_train_command_offers_the_presets_its_files_define(tmp_path, monkeypatch):
+    from curla_trainer.cli import build_parser
+
+    ppo = tmp_path / 'ppo.yaml'
+    ppo.write_text('paper: {}\nfast:\n  lr: 0.001\n')
+    monkeypatch.setattr(launch, 'PPO_PRESETS', ppo)
+    parser = build_parser()
+    assert parser.parse_args(['train', '--ppo', 'fast']).ppo == 'fast'
+    with pytest.raises(SystemExit):
+        parser.parse_args(['train', '--ppo', 'tuned'])
+    assert parser.parse_args(['train', '--preset', 'quick']).preset == 'quick'
