@@ -132,6 +132,34 @@ def test_free_run_steps_on_its_timer_with_the_latest_control(graph):
     assert values_of(got['status'][-1])['throttle'] == 1.0  # the latest control is applied
 
 
+def test_a_topic_no_loop_node_reads_is_built_only_while_someone_subscribes(
+        graph, ros, monkeypatch):
+    from nav_msgs.msg import Odometry
+
+    from curla_sim.ros import convert
+
+    sim, got, control, reset, spin_until = graph
+    built = []
+    odom_msg = convert.odom_msg
+    monkeypatch.setattr(convert, 'odom_msg', lambda *a: built.append(1) or odom_msg(*a))
+
+    def step():
+        n = len(got['status'])
+        control.publish(control_msg(got['image'][-1].header.stamp, (0.0, 1.0)))
+        assert spin_until(lambda: len(got['status']) == n + 1)
+
+    reset()
+    assert spin_until(lambda: got['image'])
+    step()
+    assert built == []  # nobody reads /odom: not built, not published
+    odom = []
+    ros.node('viewer').create_subscription(Odometry, topics.ODOM, odom.append, LOCKSTEP_QOS)
+    assert spin_until(lambda: sim._pub_odom.get_subscription_count() == 1)
+    step()
+    assert spin_until(lambda: odom) and len(built) == 1
+    assert ns_from_stamp(odom[-1].header.stamp) == ns_from_stamp(got['status'][-1].header.stamp)
+
+
 def test_a_worker_under_a_namespace_has_its_own_topics_and_reset(ros):
     from curla_agent.ros.encoder_node import EncoderNode
     from curla_sim.ros.sim_node import SimNode
