@@ -52,3 +52,10 @@ sb3boundclip_traffic:
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 max_grad_norm: 0.5}
   curla_trainer: {end_on_collision: true}
+sb3clip_h1024:
+  # sb3boundclip with an 8x longer horizon (1024 transitions an update, the same 3 epochs of
+  # minibatches of 32, so the same gradient steps per transition): every seed of every arm
+  # so far fell back after 3-lap evaluations; Table 2's 128-step rollouts change the policy
+  # every 6 s of driving, on the gradient of a few hundred metres of road.
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5, horizon: 1024}
