@@ -59,3 +59,10 @@ sb3clip_h1024:
   # every 6 s of driving, on the gradient of a few hundred metres of road.
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 max_grad_norm: 0.5, horizon: 1024}
+sb3clip_ema:
+  # sb3boundclip evaluating with a moving average of the weights (eval_ema 0.99 per update:
+  # about the last 100 updates, 13k steps): evaluations rise to 3 laps and fall back
+  # within 15-30k steps in every arm so far; if that is noise of the last few updates
+  # around a policy that drives, the average drives steadily.
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5, eval_ema: 0.99}

@@ -78,7 +78,8 @@ class OnlineConfig:
 PPO_PARAMS = ('lr', 'horizon', 'batch_size', 'epochs', 'gamma', 'gae_lambda', 'clip_eps',
               'entropy_coef', 'value_coef', 'initial_std', 'z_dim', 'max_grad_norm',
               'action_distribution', 'eval_expected_action', 'seed', 'advantage_norm',
-              'adam_eps', 'weight_init', 'mean_init_scale', 'bound_coef', 'lr_anneal_steps')
+              'adam_eps', 'weight_init', 'mean_init_scale', 'bound_coef', 'lr_anneal_steps',
+              'eval_ema')
 
 
 def agent_params_defaults() -> dict:
@@ -487,6 +488,8 @@ class OnlineAgent:
         checkpoint is not needed to act and is not loaded.
         """
         state = read_policy(path)
+        # The file's weights are the evaluated policy already (the average, with eval_ema).
+        ppo_overrides = {'eval_ema': 0.0, **ppo_overrides}
         ppo = dataclasses.replace(config_from_dict(PPOConfig, state['config']), **ppo_overrides)
         online = config_from_dict(OnlineConfig, state.get('online') or {})
         agent = cls(ppo, online, mode, warn=warn, workers=workers)
@@ -519,6 +522,9 @@ class OnlineAgent:
 def read_policy(path: str | os.PathLike) -> dict:
     """The acting part of a checkpoint or policy file: config, online, model, info.
 
+    `model` is the weights evaluation acts with: the moving average of a checkpoint trained
+    with `eval_ema`, else its networks.
+
     With `obs_norm` too (the observation statistics) when the agent normalises observations.
     """
     state = load_checkpoint(path)
@@ -527,7 +533,9 @@ def read_policy(path: str | os.PathLike) -> dict:
         return state
     if fmt == 'curla_agent.ppo/1':
         extra = state.get('extra', {})
-        policy = {'format': fmt, 'config': state['config'], 'model': state['model'],
+        # With eval_ema the average of the weights is what evaluation acts with.
+        policy = {'format': fmt, 'config': state['config'],
+                  'model': state.get('eval_model', state['model']),
                   'online': extra.get('online', {}),
                   'info': {'source': str(path), 'n_updates': int(state.get('n_updates', 0)),
                            'n_transitions': int(state.get('n_transitions', 0))}}

@@ -534,3 +534,46 @@ def test_annealed_learning_rate_falls_linearly_to_zero_and_stays():
     assert rates == pytest.approx([7.5e-4, 5e-4, 2.5e-4, 0.0, 0.0])
     with pytest.raises(ConfigError, match='lr_anneal_steps must be >= 0'):
         dataclasses.replace(TINY, lr_anneal_steps=-1)
+
+
+@pytest.mark.unit
+def test_eval_ema_averages_the_weights_evaluation_acts_with(tmp_path):
+    from curla_agent.online import AgentMode, OnlineAgent, OnlineConfig, read_policy
+
+    cfg = dataclasses.replace(TINY, eval_ema=0.75)
+    trained = OnlineAgent(cfg, OnlineConfig(measurement_scale=(1.0, 1.0)))
+    learner = trained.learner
+    plain = PPOLearner(TINY)  # the same seed: the same start and the same first update
+    start = {k: v.clone() for k, v in learner.model.state_dict().items()}
+    assert all(torch.equal(v, learner.eval_model.state_dict()[k]) for k, v in start.items())
+    assert plain.eval_model is None
+    learner.update(fill(learner))
+    plain.update(fill(plain))
+    after1 = {k: v.clone() for k, v in learner.model.state_dict().items()}
+    assert all(torch.equal(v, plain.model.state_dict()[k]) for k, v in after1.items())
+    learner.update(fill(learner, seed=2))
+    after2 = learner.model.state_dict()
+    # two steps by hand: 0.75 (0.75 start + 0.25 after1) + 0.25 after2
+    for name, avg in learner.eval_model.state_dict().items():
+        want = 0.75 * (0.75 * start[name] + 0.25 * after1[name]) + 0.25 * after2[name]
+        torch.testing.assert_close(avg, want, rtol=1e-6, atol=1e-7)
+    obs = np.linspace(-1, 1, cfg.obs_dim).astype(np.float32)
+    ema_act = learner.act(obs, deterministic=True).action
+    learned = learner.act(obs, deterministic=True, model=learner.model).action
+    assert not np.allclose(ema_act, learned)  # evaluation acts with the average
+    assert np.array_equal(learner.act(obs, deterministic=True,
+                                      model=learner.snapshot()).action, ema_act)
+    # A checkpoint keeps both; its policy part (curla eval, export) is the average.
+    path = trained.save(tmp_path / 'agent.pt')
+    again = PPOLearner(cfg)
+    again.load(path)
+    assert np.array_equal(again.act(obs, deterministic=True).action, ema_act)
+    assert all(torch.equal(v, after2[k]) for k, v in again.model.state_dict().items())
+    policy = read_policy(path)
+    assert all(torch.equal(v, learner.eval_model.state_dict()[k])
+               for k, v in policy['model'].items())
+    agent = OnlineAgent.from_file(path, AgentMode.EVAL)
+    assert agent.learner.eval_model is None
+    assert np.array_equal(agent.learner.act(obs, deterministic=True).action, ema_act)
+    with pytest.raises(ConfigError, match='eval_ema must be in'):
+        dataclasses.replace(TINY, eval_ema=1.0)

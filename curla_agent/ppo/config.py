@@ -126,6 +126,13 @@ class PPOConfig:
     high] (rl_games' bounds loss; not in the reference; 'linear' only). Where the mean
     has left the box every sample clips to the same bound, so no sample says that the
     other side pays and nothing brings the mean back: the screened car parked for good."""
+    eval_ema: float = 0.0
+    """> 0: evaluation acts with an exponential moving average of the networks' weights,
+    ema <- eval_ema * ema + (1 - eval_ema) * weights after every update (Polyak averaging;
+    not in the reference). Training samples from the learned networks as before. The
+    average is what a checkpoint's policy part holds (`curla eval`, `export_policy`,
+    `best.pt`), so every evaluation sees the same policy. 0 = off: evaluation acts with the
+    learned networks, as in the reference."""
 
     def __post_init__(self):
         coerce_fields(self)
@@ -155,6 +162,8 @@ class PPOConfig:
              f'and {self.action_high}'),
             (self.adam_eps > 0.0, f'adam_eps must be > 0, got {self.adam_eps}'),
             (self.bound_coef >= 0.0, f'bound_coef must be >= 0, got {self.bound_coef}'),
+            (0.0 <= self.eval_ema < 1.0,
+             f'eval_ema must be in [0, 1) (0 = off), got {self.eval_ema}'),
             (self.bound_coef == 0.0 or self.action_distribution is ActionDistribution.LINEAR,
              f'bound_coef applies to the linear mean only, not to '
              f'{self.action_distribution.value!r} (its mean cannot leave the box, or it is '

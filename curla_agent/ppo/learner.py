@@ -73,6 +73,11 @@ class PPOLearner:
         self.config = config or PPOConfig()
         self.generator = torch.Generator().manual_seed(self.config.seed)
         self.model = ActorCritic(self.config, self.generator)
+        self.eval_model: ActorCritic | None = None
+        """The moving average of `model`'s weights that evaluation acts with (`eval_ema`),
+        else None."""
+        if self.config.eval_ema > 0.0:
+            self.eval_model = self._frozen(self.model)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.config.lr,
                                           eps=self.config.adam_eps, fused=True)
         self.buffers = [RolloutBuffer(self.config.horizon, self.config.obs_dim,
@@ -99,7 +104,8 @@ class PPOLearner:
         """
         if model is not None and not deterministic:
             raise CurlaAgentError('act(model=...) takes deterministic actions only')
-        model = model or self.model
+        model = model or (self.eval_model if deterministic and self.eval_model is not None
+                          else self.model)
         with torch.inference_mode():
             x = torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1)
             value = float(model.value(x)[0])
@@ -155,10 +161,25 @@ class PPOLearner:
         return torch.clamp(mean, self._low_t, self._high_t)
 
     def snapshot(self) -> ActorCritic:
-        """A frozen copy of the networks as they are now (for `act(model=...)`)."""
-        frozen = copy.deepcopy(self.model)
+        """A frozen copy of the networks evaluation acts with now (for `act(model=...)`)."""
+        return self._frozen(self.eval_model if self.eval_model is not None else self.model)
+
+    @staticmethod
+    def _frozen(model: ActorCritic) -> ActorCritic:
+        frozen = copy.deepcopy(model)
         frozen.requires_grad_(False)
         return frozen
+
+    def _average(self) -> None:
+        """Move the average: ema <- eval_ema * ema + (1 - eval_ema) * weights, each tensor."""
+        keep = self.config.eval_ema
+        with torch.no_grad():
+            learned = self.model.state_dict()
+            for name, avg in self.eval_model.state_dict().items():
+                if avg.is_floating_point():
+                    avg.mul_(keep).add_(learned[name], alpha=1.0 - keep)
+                else:
+                    avg.copy_(learned[name])
 
     def value(self, obs: np.ndarray) -> float:
         """V(obs) under the current value function."""
@@ -237,6 +258,8 @@ class PPOLearner:
             group['lr'] = lr
         metrics = ppo_update(self.model, self.optimizer, rollout, self.config, self.generator)
         self.n_updates += 1
+        if self.eval_model is not None:
+            self._average()
         with torch.no_grad():
             # Gaussian: sigma over raw actions; Beta: the env action's std over the rollout
             std = float(self.model.std(rollout.obs).mean())
@@ -269,7 +292,7 @@ class PPOLearner:
 
     def state_dict(self) -> dict:
         """Everything needed to resume: weights, optimizer, RNG, counters, config."""
-        return {
+        state = {
             'format': 'curla_agent.ppo/1',
             'config': config_to_dict(self.config),
             'model': self.model.state_dict(),
@@ -278,6 +301,9 @@ class PPOLearner:
             'n_updates': self.n_updates,
             'n_transitions': self.n_transitions,
         }
+        if self.eval_model is not None:
+            state['eval_model'] = self.eval_model.state_dict()
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         """Restore from `state_dict()`; the stored rollout (if any) is discarded."""
@@ -296,6 +322,9 @@ class PPOLearner:
                 + ', '.join(f'{k}={v[0]} vs {v[1]}' for k, v in wrong.items())
             )
         self.model.load_state_dict(state['model'])
+        if self.eval_model is not None:
+            # A checkpoint from before eval_ema was set starts the average at its weights.
+            self.eval_model.load_state_dict(state.get('eval_model', state['model']))
         self.optimizer.load_state_dict(
             per_parameter_optimizer_state(state['optimizer'], list(self.model.parameters())))
         self.generator.set_state(state['generator'])
