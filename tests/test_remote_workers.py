@@ -255,7 +255,10 @@ def test_a_remote_worker_killed_mid_run_is_lost_and_the_run_finishes_on_worker_0
         _stop(train, worker)
     out = train_out.text
     assert re.search(r'remote worker 1 \(/w1\) silent for 3\.0 s: lost', out), out
-    assert 'restart' not in out                      # not a dead node of the launcher's
+    # Not a dead node of the launcher's (an episode the watchdog restarts because a joining
+    # worker missed its step 0 is fine).
+    assert not re.search(r'curla train: restart \d+ of at most', out), out
+    assert not (run_dir / launch.RESTARTS).exists()
     records = read_records(run_dir / 'metrics.csv')
     assert sorted(r.episode for r in records) == list(range(len(records)))   # no hole
     assert sum(r.steps for r in records) == 800 and max(r.total_steps for r in records) == 800
