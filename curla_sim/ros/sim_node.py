@@ -73,7 +73,7 @@ class RuntimeParams:
 EPISODE_DEFAULTS = field_defaults(EpisodeConfig)
 
 
-def _read(publisher) -> bool:
+def _has_reader(publisher) -> bool:
     """True if `publisher` exists and has a matched subscription."""
     return publisher is not None and publisher.get_subscription_count() > 0
 
@@ -225,18 +225,18 @@ class SimNode(Node):
         # only while a reader is matched (a bag recorder, a viewer), so a bare run does not
         # pay for them (about 0.13 ms a step for these four, on the CPU the trainer shares).
         # A reader not yet matched would not have received the message anyway.
-        if _read(self._pub_clock):
+        if _has_reader(self._pub_clock):
             self._pub_clock.publish(convert.clock_msg(stamp))
-        if _read(self._pub_collision):
+        if _has_reader(self._pub_collision):
             self._pub_collision.publish(convert.collision_msg(stamp, res))
-        if _read(self._pub_odom):
+        if _has_reader(self._pub_odom):
             self._pub_odom.publish(convert.odom_msg(stamp, res))
-        if _read(self._pub_info):
+        if _has_reader(self._pub_info):
             self._camera_info.header.stamp = stamp
             self._pub_info.publish(self._camera_info)
-        if _read(self._pub_seg) and res.segmentation is not None:
+        if _has_reader(self._pub_seg) and res.segmentation is not None:
             self._pub_seg.publish(convert.image_msg(stamp, res.segmentation))
-        if _read(self._pub_chase):
+        if _has_reader(self._pub_chase):
             chase = self.world.render_chase(*self._chase)
             self._pub_chase.publish(convert.image_msg(stamp, chase))
 
