@@ -66,3 +66,12 @@ sb3clip_ema:
   # around a policy that drives, the average drives steadily.
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 max_grad_norm: 0.5, eval_ema: 0.99}
+sb3clip_ema_traffic:
+  # sb3clip_ema's stage-1 policies (150k steps) trained on in stage 2 as sb3boundclip_traffic
+  # (20 cars, a collision ends the episode): `--continue-from sb3clip_ema --total-steps
+  # 250000`. sb3boundclip_traffic reached near-clean 3-lap evaluations in traffic (14.9 and
+  # 3.4 collisions/km) but its evaluations fell to 0.1-0.4 laps around them; the averaged
+  # weights held sb3clip_ema's stage-1 evaluations.
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5, eval_ema: 0.99}
+  curla_trainer: {end_on_collision: true}
