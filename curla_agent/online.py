@@ -470,12 +470,22 @@ class OnlineAgent:
         return 'expected' if expected else 'mean'
 
     def save(self, path: str | os.PathLike):
-        """Checkpoint the learner plus this agent's counters (atomic write)."""
+        """Checkpoint the learner plus this agent's counters (atomic write).
+
+        The unfinished rollouts are kept when this is a moment to resume from exactly:
+        no worker holds a transition awaiting its reward or a state awaiting an update,
+        and every stream's last transition ends an episode (or the stream is empty). That
+        is a checkpoint at the end of an episode of a single worker, which the trainer's
+        resume starts again from. With several workers the others' episodes in flight are
+        lost to a resume, and so is every rollout.
+        """
         extra = {'n_episodes': self.n_episodes, 'n_dropped': self.n_dropped,
                  'online': dataclasses.asdict(self.online)}
         if self.obs_norm is not None:
             extra['obs_norm'] = self.obs_norm.state_dict()
-        return self.learner.save(path, extra=extra)
+        at_rest = all(wk.pending is None and wk.held is None for wk in self.workers) and all(
+            len(buf) == 0 or buf.dones[len(buf) - 1] for buf in self.learner.buffers)
+        return self.learner.save(path, extra=extra, rollouts=at_rest)
 
     @classmethod
     def from_file(cls, path: str | os.PathLike, mode: AgentMode = AgentMode.EVAL,
@@ -507,7 +517,7 @@ class OnlineAgent:
         return agent
 
     def load(self, path: str | os.PathLike) -> None:
-        """Restore a checkpoint; the unfinished rollout and transition are discarded."""
+        """Restore a checkpoint, with its unfinished rollouts if it kept them (`save`)."""
         extra = self.learner.load(path)
         self.n_episodes = int(extra.get('n_episodes', 0))
         self.n_dropped = int(extra.get('n_dropped', 0))

@@ -271,7 +271,8 @@ class EpisodeTracker:
         self._limit = step_limit
         self._end_on_collision = bool(self.rules.end_on_collision and training)
         self._count = 0  # states fed
-        self._t0 = 0.0
+        self._t0_abs = 0.0  # sim time of step 0, s; every other time is counted from it
+        self._last_abs = 0.0
         self._last_t = 0.0
         self._last_speed_mps = 0.0
         self._low_since: float | None = None
@@ -309,7 +310,7 @@ class EpisodeTracker:
     @property
     def time_s(self) -> float:
         """Sim time from the first state to the last, s."""
-        return self._last_t - self._t0 if self._count else 0.0
+        return self._last_t
 
     @property
     def low_speed_time_s(self) -> float:
@@ -318,19 +319,31 @@ class EpisodeTracker:
             return 0.0
         return max(self._last_t - self._low_since, 0.0)
 
-    def _evaluate(self, status: StepStatus) -> tuple[Termination | None, float | None]:
-        rules = self.rules
+    def _elapsed(self, status: StepStatus) -> float:
+        """Sim time since step 0, s, to the nanosecond (0 at step 0).
+
+        Counted from the episode's own start, so an episode's record does not depend on
+        how long the sim ran before it (a resumed run's fresh world starts at 0): the
+        difference of the absolute float times, rounded to whole nanoseconds (the stamps'
+        resolution), is the same for the same stamps' differences.
+        """
         t = float(status.sim_time_s)
         if not math.isfinite(t):
             raise EpisodeError(f'sim_time_s must be finite, got {t}')
-        if self._count and t < self._last_t:
+        if self._count == 0:
+            return 0.0
+        if t < self._last_abs:
             raise EpisodeError(
-                f'sim time went back from {self._last_t} to {t} s; it must be monotonic'
+                f'sim time went back from {self._last_abs} to {t} s; it must be monotonic'
             )
-        t0 = t if self._count == 0 else self._t0
+        return round((t - self._t0_abs) * 1e9) / 1e9
+
+    def _evaluate(self, status: StepStatus) -> tuple[Termination | None, float | None]:
+        rules = self.rules
+        t = self._elapsed(status)
         low_since = self._low_since
         if abs(status.speed_kmh) < rules.low_speed_kmh:
-            if low_since is None and t >= t0 + rules.start_grace_s:
+            if low_since is None and t >= rules.start_grace_s:
                 low_since = t
         else:
             low_since = None
@@ -361,10 +374,10 @@ class EpisodeTracker:
         if self.done:
             raise EpisodeError(f'episode already ended ({self.reason.value}); call reset()')
         reason, low_since = self._evaluate(status)
-        t = float(status.sim_time_s)
+        t = self._elapsed(status)
         speed_mps = abs(float(status.speed_kmh)) / 3.6
         if self._count == 0:
-            self._t0 = t
+            self._t0_abs = float(status.sim_time_s)
         else:
             dt = t - self._last_t
             self.distance_m += 0.5 * (self._last_speed_mps + speed_mps) * dt
@@ -376,6 +389,7 @@ class EpisodeTracker:
         self._in_contact = contact
         self._low_since = low_since
         self._last_t = t
+        self._last_abs = float(status.sim_time_s)
         self._last_speed_mps = speed_mps
         self.laps = float(status.laps)
         index = self._count

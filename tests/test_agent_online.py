@@ -154,6 +154,38 @@ def test_save_load_keeps_counters(tmp_path):
 
 
 @pytest.mark.unit
+def test_a_checkpoint_at_an_episode_end_keeps_the_rollout_and_one_mid_episode_does_not(
+        tmp_path):
+    a = agent(horizon=8, batch_size=8)
+    for k in range(4):  # 3 transitions, the last ending the episode
+        a.on_step(LAT + k, MEAS, 1.0 + k, k == 3, k)
+    a.save(tmp_path / 'end.pt')
+    a.on_step(LAT, MEAS, 0.0, False, 0)  # the next episode's step 0: a pending transition
+    a.save(tmp_path / 'mid.pt')
+
+    b = agent(horizon=8, batch_size=8, seed=5)
+    b.load(tmp_path / 'end.pt')
+    kept = b.learner.buffer
+    assert len(kept) == 3 and kept.dones[2] == 1
+    np.testing.assert_array_equal(kept.rewards[:3], [2.0, 3.0, 4.0])
+    np.testing.assert_array_equal(kept.obs[:3], a.learner.buffer.obs[:3])
+    b.load(tmp_path / 'mid.pt')
+    assert len(b.learner.buffer) == 0  # its transition awaits a reward the file lacks
+    # the same steps after the resume: the same update, at the same step, as the original
+    for agent_ in (a, b):
+        agent_.load(tmp_path / 'end.pt')
+        for k in range(6):
+            agent_.on_step(LAT * k, MEAS, 0.5, False, k)
+    assert a.learner.n_updates == b.learner.n_updates == 1
+    for k, v in a.learner.model.state_dict().items():
+        assert torch.equal(v, b.learner.model.state_dict()[k]), k
+
+    shorter = agent(horizon=2, batch_size=2)
+    shorter.load(tmp_path / 'end.pt')  # 3 transitions do not fit a 2-step rollout
+    assert len(shorter.learner.buffer) == 0
+
+
+@pytest.mark.unit
 def test_join_completes_on_last_part_and_drops_older():
     j = StampJoin(('latent', 'status', 'reward'))
     assert j.put(10, 'latent', 'L10', now=0.0) is None

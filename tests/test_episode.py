@@ -151,3 +151,25 @@ def test_errors():
         tr.record(**META)
     with pytest.raises(ConfigError, match='low_speed_time_s'):
         EpisodeRules(low_speed_time_s=0.0)
+
+
+def test_a_record_does_not_depend_on_when_the_sim_started_it():
+    """The same states at a later sim time give the same record, to the last bit.
+
+    A resumed run's world starts its clock at 0 where the uninterrupted one was hours in;
+    with times taken as absolute floats, time_s and distance_m differed in the last bits.
+    """
+    from curla_trainer.episode import step_status
+
+    speeds = [0.0, 7.3, 19.1, 33.7, 41.9, 0.5, 0.2, 0.1] + [0.0] * 110
+    records = []
+    for start_ns in (0, 3_623_450_000_000, 864_000_050_000_000):  # 0, 1 h, 10 days
+        tr = EpisodeTracker(EpisodeRules(low_speed_time_s=5.0))
+        for k, v in enumerate(speeds):
+            status = {'speed_kmh': v, 'd': 0.0, 'laps': 0.0001 * k,
+                      'collision_intensity': 0.0}
+            if tr.step(step_status(status, start_ns + 50_000_000 * k, 0.1)).done:
+                break
+        records.append(tr.record(**META))
+    assert records[0].termination is Termination.STOPPED
+    assert records[1] == records[0] and records[2] == records[0]

@@ -642,12 +642,12 @@ SHORT = {'total_steps': 400, 'max_episode_steps': 90, 'eval_every_steps': 150, '
          'traffic': 2, 'checkpoint_every': 3, 'track': 'oval', 'switch_fraction': 0.4}
 
 
-def short_params(run_dir, **overrides):
+def short_params(run_dir, resume=False, **overrides):
     from curla_trainer import launch
 
     params = launch.resolve(launch.load_yaml(launch.DEFAULT_PARAMS), None,
                             {**SHORT, **overrides}, run_dir=run_dir, bag_dir=None,
-                            resume=False)
+                            resume=resume)
     launch.node_params(params, 'curla_trainer')['eval_actions'] = ['mean', 'expected']
     return params
 
@@ -738,3 +738,31 @@ def test_with_a_bag_the_recorder_records_every_worker(tmp_path):
     one = resolved(None)
     assert 'workers' not in one['curla_recorder']['ros__parameters']
     assert resolved(None, base=two)['curla_recorder']['ros__parameters']['workers'] == 2
+
+
+@pytest.mark.slow
+def test_a_run_stopped_and_resumed_is_the_uninterrupted_run_bit_for_bit(tmp_path):
+    """The checkpoint keeps the unfinished rollout, so a resume changes nothing.
+
+    The run stops (as at Ctrl-C) while episode 4 ends, after the checkpoint of episodes
+    0-2; the resume redoes episodes 3-4 from there. Before the rollout was kept, the
+    resumed run trained on without the transitions since the last update and drifted off.
+    """
+    from curla_trainer.inprocess import train
+
+    whole, cut = tmp_path / 'whole', tmp_path / 'cut'
+    assert train(short_params(whole), whole, echo=lambda line: None) == 0
+
+    def stop_at_episode_4(line):
+        if line.startswith('episode     4 '):
+            raise KeyboardInterrupt
+
+    assert train(short_params(cut), cut, echo=stop_at_episode_4) == 130
+    stopped = rows_without_wall_time(cut)
+    assert [r['episode'] for r in stopped] == [0, 1, 2, 3, 4]  # 3 and 4 past the checkpoint
+    assert train(short_params(cut, resume=True), cut, resume=True,
+                 echo=lambda line: None) == 0
+    assert rows_without_wall_time(cut) == rows_without_wall_time(whole)
+    assert (cut / STATE_FILE).read_text() == (whole / STATE_FILE).read_text()
+    for name in ('agent.pt', 'best.pt'):
+        assert same_checkpoint(cut / 'checkpoints' / name, whole / 'checkpoints' / name), name

@@ -85,3 +85,33 @@ class RolloutBuffer:
     def clear(self) -> None:
         """Forget every transition (after an update)."""
         self.size = 0
+
+    _FIELDS = ('obs', 'actions', 'log_probs', 'values', 'rewards', 'dones')
+
+    def state_dict(self) -> dict:
+        """The stored transitions as tensors (a checkpoint's `rollouts` entry)."""
+        import torch
+
+        return {name: torch.from_numpy(getattr(self, name)[:self.size].copy())
+                for name in self._FIELDS}
+
+    def load_state_dict(self, state: dict) -> bool:
+        """Hold exactly the transitions of `state_dict()`; False (and empty) if they do not fit.
+
+        They do not fit a buffer of other dimensions or a smaller capacity (a resume with
+        a shorter horizon): then the rollout starts empty, as before rollouts were kept.
+        """
+        self.clear()
+        try:
+            arrays = {name: state[name].numpy() for name in self._FIELDS}
+        except (KeyError, AttributeError, TypeError):
+            return False
+        size = len(arrays['obs'])
+        if size > self.capacity or any(
+                arrays[name].shape[1:] != getattr(self, name).shape[1:]
+                or len(arrays[name]) != size for name in self._FIELDS):
+            return False
+        for name, values in arrays.items():
+            getattr(self, name)[:size] = values
+        self.size = size
+        return True

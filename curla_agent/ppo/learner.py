@@ -290,8 +290,14 @@ class PPOLearner:
 
     # -- checkpoints ----------------------------------------------------------------------
 
-    def state_dict(self) -> dict:
-        """Everything needed to resume: weights, optimizer, RNG, counters, config."""
+    def state_dict(self, rollouts: bool = False) -> dict:
+        """Everything needed to resume: weights, optimizer, RNG, counters, config.
+
+        With `rollouts`, also every stream's unfinished rollout, so that a resume from this
+        moment trains exactly as the run would have gone on. Only the caller knows whether
+        the moment is one to resume from: an episode's end, with no transition awaiting
+        its reward (`OnlineAgent.save`).
+        """
         state = {
             'format': 'curla_agent.ppo/1',
             'config': config_to_dict(self.config),
@@ -303,10 +309,17 @@ class PPOLearner:
         }
         if self.eval_model is not None:
             state['eval_model'] = self.eval_model.state_dict()
+        if rollouts:
+            state['rollouts'] = [buf.state_dict() for buf in self.buffers]
         return state
 
     def load_state_dict(self, state: dict) -> None:
-        """Restore from `state_dict()`; the stored rollout (if any) is discarded."""
+        """Restore from `state_dict()`, with its rollouts if it has them and they fit.
+
+        Without them (a checkpoint of another moment, of another number of streams, or
+        from before rollouts were kept) the rollouts start empty: the transitions since
+        the last update are not learned from.
+        """
         if state.get('format') != 'curla_agent.ppo/1':
             raise CheckpointError(
                 f"not a curla_agent PPO checkpoint (format {state.get('format')!r}, "
@@ -330,12 +343,20 @@ class PPOLearner:
         self.generator.set_state(state['generator'])
         self.n_updates = int(state['n_updates'])
         self.n_transitions = int(state['n_transitions'])
-        for buf in self.buffers:
-            buf.clear()
+        saved = state.get('rollouts')
+        fits = isinstance(saved, list) and len(saved) == len(self.buffers)
+        if not (fits and all([buf.load_state_dict(part)  # every stream, or none
+                              for buf, part in zip(self.buffers, saved, strict=True)])):
+            for buf in self.buffers:
+                buf.clear()
 
-    def save(self, path: str | os.PathLike, extra: dict | None = None):
-        """Write a checkpoint atomically; `extra` adds caller counters (episodes, ...)."""
-        state = self.state_dict()
+    def save(self, path: str | os.PathLike, extra: dict | None = None,
+             rollouts: bool = False):
+        """Write a checkpoint atomically; `extra` adds caller counters (episodes, ...).
+
+        `rollouts`: keep the unfinished rollouts too (see `state_dict`).
+        """
+        state = self.state_dict(rollouts)
         state['extra'] = dict(extra or {})
         return save_checkpoint(path, state)
 
