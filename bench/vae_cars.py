@@ -67,10 +67,7 @@ def frame_pair(world: World, place_m: float, d: float):
     world.reset(EpisodeConfig(traffic=0, start_s=place_m))
     empty = world.step(Control())
     res = world.reset(EpisodeConfig(traffic=1, seed=0, start_s=place_m))
-    traffic = world._traffic  # the model's one car, placed by hand
-    traffic.lane[0] = 0
-    traffic.v0[:] = 1e-3
-    traffic.adopt(0, s=res.status.progress + d, lateral=0.0, speed=0.0)
+    world.place_car(0, res.status.progress + d, lane=0)
     with_car = world.step(Control())
     return empty.image, with_car.image, with_car.segmentation
 

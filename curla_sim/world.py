@@ -119,6 +119,24 @@ class World:
         self._last = self._observe(self._sense(), np.zeros(3), 0.0, -1)
         return self._last
 
+    def place_car(self, i: int, s: float, lane: int = 0, speed_mps: float = 0.0) -> None:
+        """Set traffic car `i` of this episode by hand (a scene for a test or a benchmark).
+
+        It is at arc length `s` m in `lane`, at `speed_mps` and wanting to keep that speed,
+        from the next `step` on; the traffic model drives it from there.
+        """
+        traffic = self._traffic
+        if not 0 <= i < traffic.count:
+            raise ConfigError(f'car {i}: this episode has {traffic.count} traffic cars')
+        if not 0 <= lane < traffic.n_lanes:
+            raise ConfigError(f'lane {lane}: the track has {traffic.n_lanes} lanes')
+        if not (math.isfinite(s) and math.isfinite(speed_mps) and speed_mps >= 0.0):
+            raise ConfigError(f'place_car needs a finite s and speed >= 0, got {s}, '
+                              f'{speed_mps}')
+        traffic.lane[i] = lane
+        traffic.v0[i] = max(speed_mps, 1e-3)  # the model's desired speed must be > 0
+        traffic.adopt(i, s=s, lateral=0.0, speed=speed_mps)
+
     # --- stepping --------------------------------------------------------------------
     def step(self, control: Control) -> StepResult:
         """Advance one control period with `control` (sanitised), then observe."""

@@ -142,10 +142,7 @@ def test_rendering_between_steps_leaves_the_next_observation_bit_identical(world
 
 def test_rear_ending_a_stopped_car_reports_its_impulse_and_id(world):
     res = world.reset(EpisodeConfig(traffic=1, seed=0))
-    tr = world._traffic
-    tr.lane[0] = 0
-    tr.v0[:] = 1e-3
-    tr.adopt(0, s=res.status.progress + 40.0, lateral=0.0, speed=0.0)
+    world.place_car(0, res.status.progress + 40.0, lane=0)
     drv = ScriptedDriver(world.track, target_kmh=40.0)
     hit = None
     for _ in range(200):
@@ -161,6 +158,15 @@ def test_rear_ending_a_stopped_car_reports_its_impulse_and_id(world):
     # change is the step's drive force and drag, tens of N over 0.05 s against ~9000 N s.
     dp = world.config.vehicle.mass * abs(v_before - res.status.speed_mps)
     assert res.status.collision_intensity == pytest.approx(dp, rel=0.005)
+
+
+def test_place_car_refuses_a_car_lane_or_place_that_is_not_there(world):
+    world.reset(EpisodeConfig(traffic=1, seed=0))
+    for args, message in (((1, 10.0), 'this episode has 1 traffic cars'),
+                          ((0, 10.0, 5), 'lanes'),
+                          ((0, float('nan')), 'finite')):
+        with pytest.raises(ConfigError, match=message):
+            world.place_car(*args)
 
 
 def test_env_passes_the_gymnasium_checker():
