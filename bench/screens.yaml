@@ -75,3 +75,12 @@ sb3clip_ema_traffic:
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 max_grad_norm: 0.5, eval_ema: 0.99}
   curla_trainer: {end_on_collision: true}
+sb3clip_ema_brake:
+  # sb3clip_ema with a brake: the pedal's box is [-0.25, 1] and a negative pedal brakes
+  # (a quarter of the full brake, about 2 m/s^2, IDM's comfortable deceleration). With the
+  # throttle closed the ego slows at only 0.46 m/s^2, and it sees a car from about 25 m:
+  # bench/traffic_bound.py's ideal follower then touches the platoon once a run, and the
+  # stage-2 screens left the lane avoiding cars they could not slow down for.
+  curla_sim: {use_brake: true}
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5, eval_ema: 0.99, action_low: [-1.0, -0.25]}

@@ -21,6 +21,17 @@ class Control(NamedTuple):
     throttle: float = 0.0
     brake: float = 0.0
 
+    @classmethod
+    def from_action(cls, action) -> 'Control':
+        """The command of an agent's action (steer, pedal): the one mapping of both.
+
+        A pedal >= 0 is the throttle; a negative pedal brakes with its magnitude (an agent
+        whose action box reaches below 0: the sim applies the brake only with `use_brake`,
+        else the car coasts as with pedal 0, and today's box [0, 1] never brakes).
+        """
+        steer, pedal = float(action[0]), float(action[1])
+        return cls(steer, max(pedal, 0.0), max(-pedal, 0.0))
+
     def sanitized(self) -> tuple['Control', bool]:
         """Clamp to the valid box; NaN/inf become 0. Returns (control, was_changed)."""
         values = []

@@ -55,7 +55,7 @@ def run_episode(world: World, encoder, agent, core: TrainerCore,
             return decision.record, states
         if max_steps is not None and states >= max_steps:
             return core.abort(), states
-        res = world.step(Control(float(action[0]), float(action[1])))
+        res = world.step(Control.from_action(action))
 
 
 OnRecord = Callable[[EpisodeRecord, int, float], None]
@@ -149,7 +149,7 @@ class WorkerLoop:
     def _advance(self, k: int, on_record: OnRecord) -> None:
         slot = self.slots[k]
         action, slot.action = slot.action, None
-        res = slot.world.step(Control(float(action[0]), float(action[1])))
+        res = slot.world.step(Control.from_action(action))
         self._process(k, res, on_record)
 
     def _process(self, k: int, res, on_record: OnRecord) -> None:

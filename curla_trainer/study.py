@@ -102,7 +102,7 @@ PROTOCOL_KEYS = frozenset({
     'evaluate_episodes', 'max_episode_steps', 'track', 'traffic', 'run_dir', 'bag_dir',
     'resume', 'checkpoint_dir', 'tensorboard_dir', 'load_on_start', 'policy_file', 'mode',
 })
-ARM_NODES = ('curla_agent', 'curla_trainer')
+ARM_NODES = ('curla_sim', 'curla_agent', 'curla_trainer')
 ARM_PPO = 'ppo'
 """An arm's key naming a PPO preset of ppo.yaml (`curla train --ppo`), applied first."""
 

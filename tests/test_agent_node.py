@@ -66,9 +66,9 @@ def test_control_same_stamp_and_horizon_update(graph, tmp_path):
         assert ros.spin_until(lambda k=k: len(got['control']) == k + 1)
         msg = got['control'][-1]
         assert ns_from_stamp(msg.header.stamp) == ns
-        assert list(msg.name) == list(topics.CONTROL_FIELDS)
-        steer, throttle = msg.position
-        assert -1.0 <= steer <= 1.0 and 0.0 <= throttle <= 1.0
+        assert list(msg.name) == [*topics.CONTROL_FIELDS, 'brake']
+        steer, throttle, brake = msg.position
+        assert -1.0 <= steer <= 1.0 and 0.0 <= throttle <= 1.0 and brake == 0.0
     # steps 1..4 completed 4 transitions = one horizon -> one update, published
     assert ros.spin_until(lambda: len(got['metrics']) == 1)
     metrics = values_of(got['metrics'][0])

@@ -211,3 +211,26 @@ def test_same_seed_and_actions_are_bit_identical_across_resets_and_processes():
                            check=True).stdout.split()
     assert len(here) == 2 and here[0] == here[1]  # a second episode replays the first
     assert there == here  # and another process replays this one
+
+
+def test_a_negative_pedal_brakes_only_when_the_sim_accepts_the_brake(world):
+    assert Control.from_action((0.1, 0.6)) == Control(0.1, 0.6, 0.0)
+    assert Control.from_action(np.array([-0.2, -0.25], np.float32)) == Control(
+        np.float32(-0.2), 0.0, 0.25)
+
+    def slowed(w, pedal):
+        """Speed lost over 1 s with `pedal`, after 4 s at full throttle."""
+        res = w.reset(EpisodeConfig())
+        for _ in range(80):
+            res = w.step(Control.from_action((0.0, 1.0)))
+        before = res.status.speed_mps
+        for _ in range(20):
+            res = w.step(Control.from_action((0.0, pedal)))
+        return before - res.status.speed_mps
+
+    coast = slowed(world, 0.0)
+    assert 0.2 < coast < 0.8  # drag, rolling resistance, engine braking: about 0.45 m/s^2
+    assert slowed(world, -0.25) == pytest.approx(coast)  # use_brake off: the brake is ignored
+    with World(SimConfig(use_brake=True)) as braking:
+        assert slowed(braking, 0.0) == pytest.approx(coast)
+        assert slowed(braking, -0.25) > 3.0 * coast  # a quarter of the brake: about 2 m/s^2

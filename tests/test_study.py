@@ -181,8 +181,11 @@ def test_arms_refuse_protocol_keys_and_other_nodes(tmp_path):
     bad.write_text('fast:\n  curla_trainer:\n    total_steps: 10\n')
     with pytest.raises(ConfigError, match='total_steps'):
         study.load_arms(bad)
-    bad.write_text('x:\n  curla_sim:\n    substeps: 2\n')
-    with pytest.raises(ConfigError, match='curla_sim'):
+    bad.write_text('x:\n  curla_encoder:\n    threads: 2\n')
+    with pytest.raises(ConfigError, match='curla_encoder'):
+        study.load_arms(bad)
+    bad.write_text('x:\n  curla_sim:\n    track: oval\n')  # the sim, but not the protocol
+    with pytest.raises(ConfigError, match='track'):
         study.load_arms(bad)
     good = tmp_path / 'good.yaml'
     good.write_text('paper: {}\ntuned:\n  curla_agent:\n    initial_std: 1.0\n')

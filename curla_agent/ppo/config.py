@@ -74,7 +74,8 @@ class PPOConfig:
     n_measurements: int = 3
     """Measurements appended to the latent: steer, throttle, speed (sec 3.1, Fig 3)."""
     action_low: tuple[float, ...] = (-1.0, 0.0)
-    """Lower bound per action: steer -1, throttle 0 (sec 3.1)."""
+    """Lower bound per action: steer -1, pedal 0 (sec 3.1: throttle only). A pedal bound
+    below 0 lets the agent brake (`Control.from_action`; the sim's use_brake on)."""
     action_high: tuple[float, ...] = (1.0, 1.0)
     """Upper bound per action: steer 1, throttle 1 (sec 3.1)."""
     pi_hidden: tuple[int, ...] = (500, 300)

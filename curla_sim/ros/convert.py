@@ -14,7 +14,7 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 
 from curla_sim.ros import topics
 from curla_sim.ros.common import named_values
-from curla_sim.types import StepResult
+from curla_sim.types import Control, StepResult
 from curla_sim.world import CameraConfig
 
 FRAME_MAP = 'map'
@@ -79,9 +79,13 @@ def collision_msg(stamp, res: StepResult) -> JointState:
 
 
 def control_msg(stamp, action) -> JointState:
-    """The control record (topics.CONTROL_FIELDS) of an action (steer, throttle)."""
-    values = (float(v) for v in action)
-    return named_values(stamp, dict(zip(topics.CONTROL_FIELDS, values, strict=True)))
+    """The control record of an action (steer, pedal): topics.CONTROL_FIELDS and the brake.
+
+    `Control.from_action` maps the pedal: a negative one brakes.
+    """
+    control = Control.from_action(action)
+    return named_values(stamp, {'steer': control.steer, 'throttle': control.throttle,
+                                'brake': control.brake})
 
 
 def reward_msg(stamp, reward: float, done: bool, truncated: bool, episode: int,
