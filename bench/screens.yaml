@@ -84,3 +84,10 @@ sb3clip_ema_brake:
   curla_sim: {use_brake: true}
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 max_grad_norm: 0.5, eval_ema: 0.99, action_low: [-1.0, -0.25]}
+sb3clip_ema_brake_traffic:
+  # sb3clip_ema_brake's stage-1 policies on in traffic with a collision ending the episode,
+  # as sb3clip_ema_traffic: `--continue-from sb3clip_ema_brake --total-steps 250000`.
+  curla_sim: {use_brake: true}
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5, eval_ema: 0.99, action_low: [-1.0, -0.25]}
+  curla_trainer: {end_on_collision: true}
