@@ -1,20 +1,17 @@
 """bench/screen.py --report: the learning goals read off a screen's files."""
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
 from curla_trainer.metrics import MetricsWriter
+from tests.bench_module import bench_module
 from tests.test_metrics import make_record
 
 pytestmark = pytest.mark.unit
 
-_spec = importlib.util.spec_from_file_location(
-    'screen', Path(__file__).resolve().parents[1] / 'bench' / 'screen.py')
-screen = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(screen)
+screen = bench_module('screen')
 
 
 def write_seed(seed_dir: Path, eval_laps: list[float], final_empty: float | None = None):

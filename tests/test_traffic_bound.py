@@ -1,16 +1,13 @@
 """bench/traffic_bound.py: the ideal follower's bound and what braking buys it."""
 
-import importlib.util
-from pathlib import Path
 
 import pytest
 
+from tests.bench_module import bench_module
+
 pytestmark = pytest.mark.unit
 
-_spec = importlib.util.spec_from_file_location(
-    'traffic_bound', Path(__file__).resolve().parent.parent / 'bench' / 'traffic_bound.py')
-traffic_bound = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(traffic_bound)
+traffic_bound = bench_module('traffic_bound')
 
 
 def test_an_empty_road_is_driven_near_the_target_without_contact():

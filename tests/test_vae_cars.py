@@ -1,16 +1,13 @@
 """bench/vae_cars.py: a car placed ahead reaches the frame, the latent and the mask."""
 
-import importlib.util
-from pathlib import Path
 
 import pytest
 
+from tests.bench_module import bench_module
+
 pytestmark = pytest.mark.unit
 
-_spec = importlib.util.spec_from_file_location(
-    'vae_cars', Path(__file__).resolve().parent.parent / 'bench' / 'vae_cars.py')
-vae_cars = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(vae_cars)
+vae_cars = bench_module('vae_cars')
 
 
 def test_a_near_car_moves_the_latent_and_the_mask_far_more_than_a_distant_one():
