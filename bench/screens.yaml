@@ -91,3 +91,11 @@ sb3clip_ema_brake_traffic:
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 max_grad_norm: 0.5, eval_ema: 0.99, action_low: [-1.0, -0.25]}
   curla_trainer: {end_on_collision: true}
+sb3clip_ema_lapstart:
+  # sb3clip_ema with every training episode from the lap start (`start_policy: lap_start`)
+  # instead of the reference's last 50 m checkpoint reached. Evaluations that fall back end
+  # at 0.26-0.33 laps, at the 60 m curve; after a failure there, checkpoint starts train that
+  # curve from rest 0-50 m before it, while an evaluation comes into it at speed.
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5, eval_ema: 0.99}
+  curla_trainer: {start_policy: lap_start}
