@@ -203,11 +203,14 @@ def test_arms_refuse_protocol_keys_and_other_nodes(tmp_path):
         study.load_arms(bad)
 
 
-def test_the_tuned_arm_is_the_tuned_ppo_preset(tmp_path):
+def test_the_tuned_arm_is_the_tuned_preset_the_study_ran(tmp_path):
     params = study.study_params('curla', 1, 2000, tmp_path / 'run', 'tuned')
     agent = params['curla_agent']['ros__parameters']
     preset = launch.ppo_presets()['tuned']
-    assert preset and {k: agent[k] for k in preset} == preset
+    # The preset has gained eval_ema since the study's runs; the arm keeps what they ran.
+    ran = {k: v for k, v in preset.items() if k != 'eval_ema'}
+    assert ran and {k: agent[k] for k in ran} == ran
+    assert agent.get('eval_ema', 0.0) == 0.0 and preset['eval_ema'] == 0.99
     # An arm's own overrides come after the preset's.
     arms = tmp_path / 'arms.yaml'
     arms.write_text('t:\n  ppo: tuned\n  curla_agent:\n    max_grad_norm: 1.0\n')

@@ -4,5 +4,8 @@
 # itself (agent, seed, step budget, switch point, evaluation cadence and actions, track,
 # traffic, episode step cap) is the study's and cannot be overridden here.
 paper: {}                 # the paper's settings: curla.yaml as it is
-tuned:                    # the learning work's PPO (`curla train --ppo tuned`)
-  ppo: tuned
+tuned:
+  # The learning work's PPO as the study ran it (the `tuned` preset of the ninth session;
+  # the preset has gained eval_ema since, which the study's runs did not have).
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5}

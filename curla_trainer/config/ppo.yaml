@@ -15,6 +15,10 @@ tuned:
   # SB3's gradient clipping: with it the last checkpoint drove 3 laps on the empty lap in
   # 3 of 3 seeds (without it, 2 of 3).
   max_grad_norm: 0.5
+  # Evaluation acts with a moving average of the weights (training unchanged): the last
+  # checkpoints drove 3 laps on righty in 2 of 3 seeds (without: 0 of 3, 2.33 and 1.29 laps)
+  # and 3 laps on every other track in 3 of 3; 16 of 30 evaluations at 3 laps (without: 13).
+  eval_ema: 0.99
   # Not adopted: the learning rate annealed to 0 over the budget (`lr_anneal_steps`, screen
   # sb3clipanneal): the last checkpoint drove 3 laps in 2 of 3 seeds, the third fell back
   # to 0.26 laps after a 3-lap evaluation at 17k steps.
