@@ -9,6 +9,7 @@ import argparse
 
 from curla_sim.track import DEFAULT_TRACK
 from curla_trainer import launch
+from curla_trainer.curriculum import StartPolicy
 from curla_trainer.metrics import METRICS_FILE
 from curla_trainer.study_commands import _register_study
 from curla_trainer.trainer import STATE_FILE
@@ -45,8 +46,8 @@ def _register_train(subparsers) -> None:
                         help='paper (3,500 episodes) or quick (whole curriculum, < 15 min)')
     parser.add_argument('--ppo', choices=tuple(launch.ppo_presets()), default=None,
                         help="the agent's PPO: paper (Table 2, the default) or tuned (a "
-                             'linear mean, orthogonal init, bound loss, gradient clipping; '
-                             'docs/agent.md)')
+                             'linear mean, orthogonal init, bound loss, gradient clipping, '
+                             'averaged evaluation weights; docs/agent.md)')
     parser.add_argument('--seed', type=int, help='base seed of episodes and the agent')
     parser.add_argument('--episodes', type=int, help='training episodes (paper: 3,500)')
     parser.add_argument('--switch-episode', type=int, help='curriculum switch (paper: 1,500)')
@@ -55,6 +56,10 @@ def _register_train(subparsers) -> None:
     parser.add_argument('--max-episode-steps', type=int, help='step cap per episode (0 = none)')
     parser.add_argument('--track', metavar='NAME|FILE',
                         help='training track: highway, oval, chicane or a track YAML file')
+    parser.add_argument('--start-policy', choices=[p.value for p in StartPolicy],
+                        help="where training episodes start: checkpoint (the reference's last "
+                             '50 m checkpoint reached, the default) or lap_start '
+                             '(docs/results/learning.md)')
     parser.add_argument('--total-steps', type=int, metavar='N',
                         help='budget of N environment steps instead of --episodes')
     switch = parser.add_mutually_exclusive_group()
@@ -101,7 +106,7 @@ def _train(args) -> int:
         'traffic': args.traffic, 'max_episode_steps': args.max_episode_steps,
         'track': args.track, 'total_steps': args.total_steps, 'switch_step': args.switch_step,
         'switch_fraction': args.switch_fraction, 'eval_every_steps': args.eval_every_steps,
-        'workers': args.workers,
+        'workers': args.workers, 'start_policy': args.start_policy,
     }
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f'--workers must be >= 1, got {args.workers}')

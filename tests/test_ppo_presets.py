@@ -54,11 +54,13 @@ def test_resume_refuses_another_ppo(tmp_path, capsys):
 def test_a_tuned_run_trains_in_process_and_keeps_its_settings(tmp_path, capsys):
     code = main(['train', '--in-process', '--ppo', 'tuned', '--run', 't', '--runs-dir',
                  str(tmp_path), '--total-steps', '300', '--max-episode-steps', '100',
-                 '--seed', '3'])
+                 '--seed', '3', '--start-policy', 'lap_start'])
     assert code == 0, capsys.readouterr().out
     run = tmp_path / 't'
-    agent = agent_of(yaml.safe_load((run / 'params.yaml').read_text()))
+    params = yaml.safe_load((run / 'params.yaml').read_text())
+    agent = agent_of(params)
     assert agent['max_grad_norm'] == 0.5 and agent['action_distribution'] == 'linear'
+    assert params['curla_trainer']['ros__parameters']['start_policy'] == 'lap_start'
     assert json.loads((run / 'config.json').read_text())['ppo'] == 'tuned'
     state = json.loads((run / 'trainer_state.json').read_text())['state']
     assert state['train_steps'] == 300
