@@ -338,9 +338,10 @@ class EpisodeTracker:
             )
         return round((t - self._t0_abs) * 1e9) / 1e9
 
-    def _evaluate(self, status: StepStatus) -> tuple[Termination | None, float | None]:
+    def _evaluate(self, status: StepStatus,
+                  t: float) -> tuple[Termination | None, float | None]:
+        """Why the state at `t` (`_elapsed`) ends the episode, and the low-speed timer's start."""
         rules = self.rules
-        t = self._elapsed(status)
         low_since = self._low_since
         if abs(status.speed_kmh) < rules.low_speed_kmh:
             if low_since is None and t >= rules.start_grace_s:
@@ -367,14 +368,14 @@ class EpisodeTracker:
         """Why this state would end the episode (None: it goes on); changes nothing."""
         if self.done:
             raise EpisodeError(f'episode already ended ({self.reason.value}); call reset()')
-        return self._evaluate(status)[0]
+        return self._evaluate(status, self._elapsed(status))[0]
 
     def step(self, status: StepStatus) -> StepVerdict:
         """Feed one state (step 0 first) and its reward; returns whether it ends the episode."""
         if self.done:
             raise EpisodeError(f'episode already ended ({self.reason.value}); call reset()')
-        reason, low_since = self._evaluate(status)
         t = self._elapsed(status)
+        reason, low_since = self._evaluate(status, t)
         speed_mps = abs(float(status.speed_kmh)) / 3.6
         if self._count == 0:
             self._t0_abs = float(status.sim_time_s)
