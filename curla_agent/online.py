@@ -483,8 +483,8 @@ class OnlineAgent:
                  'online': dataclasses.asdict(self.online)}
         if self.obs_norm is not None:
             extra['obs_norm'] = self.obs_norm.state_dict()
-        at_rest = all(wk.pending is None and wk.held is None for wk in self.workers) and all(
-            len(buf) == 0 or buf.dones[len(buf) - 1] for buf in self.learner.buffers)
+        at_rest = (all(wk.pending is None and wk.held is None for wk in self.workers)
+                   and all(buf.at_episode_end() for buf in self.learner.buffers))
         return self.learner.save(path, extra=extra, rollouts=at_rest)
 
     @classmethod

@@ -68,6 +68,10 @@ class RolloutBuffer:
         self.dones[i] = float(done)
         self.size += 1
 
+    def at_episode_end(self) -> bool:
+        """True when empty or when the last transition ends an episode (nothing chains on)."""
+        return self.size == 0 or bool(self.dones[self.size - 1])
+
     def cut(self, bootstrap_value: float, gamma: float) -> bool:
         """End the chain after the last transition as a truncation bootstrapped by V(s').
 
@@ -76,7 +80,7 @@ class RolloutBuffer:
         done gives that transition the same one-step target as if it continued, and keeps
         GAE from chaining it to an unrelated next transition. Returns False when empty.
         """
-        if self.size == 0 or self.dones[self.size - 1]:
+        if self.at_episode_end():
             return False
         self.rewards[self.size - 1] += gamma * bootstrap_value
         self.dones[self.size - 1] = 1.0
