@@ -83,9 +83,7 @@ def control_msg(stamp, action) -> JointState:
 
     `Control.from_action` maps the pedal: a negative one brakes.
     """
-    control = Control.from_action(action)
-    return named_values(stamp, {'steer': control.steer, 'throttle': control.throttle,
-                                'brake': control.brake})
+    return named_values(stamp, Control.from_action(action)._asdict())
 
 
 def reward_msg(stamp, reward: float, done: bool, truncated: bool, episode: int,
