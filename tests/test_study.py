@@ -188,11 +188,13 @@ def test_arms_refuse_protocol_keys_and_other_nodes(tmp_path):
     with pytest.raises(ConfigError, match='track'):
         study.load_arms(bad)
     good = tmp_path / 'good.yaml'
-    good.write_text('paper: {}\ntuned:\n  curla_agent:\n    initial_std: 1.0\n')
+    good.write_text('paper: {}\ntuned:\n  curla_agent:\n    initial_std: 1.0\n'
+                    '  curla_sim:\n    use_brake: true\n')
     params = study.study_params('sca', 4, 1000, tmp_path / 'run', 'tuned', good)
     agent = params['curla_agent']['ros__parameters']
     trainer = params['curla_trainer']['ros__parameters']
     assert agent['initial_std'] == 1.0 and agent['seed'] == 4
+    assert params['curla_sim']['ros__parameters']['use_brake'] is True
     assert trainer['eval_actions'] == ['mean', 'expected'] and trainer['eval_every'] == 10
     assert trainer['switch_fraction'] == pytest.approx(1500 / 3500)
     assert trainer['total_steps'] == 1000 and trainer['agent'] == 'sca'
