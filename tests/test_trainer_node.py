@@ -144,7 +144,7 @@ def test_without_its_recorder_the_trainer_starts_after_recorder_wait_s(ros, tmp_
     assert not (tmp_path / 'b').exists()        # the trainer itself records nothing
 
 
-def test_trainer_parameters_are_fixed_once_started_except_the_stall_timeout(ros):
+def test_trainer_checks_its_stall_timeout_and_serves_no_parameters(ros):
     from curla_trainer.errors import ConfigError
     from curla_trainer.ros.trainer_node import TrainerNode
 
@@ -152,13 +152,10 @@ def test_trainer_parameters_are_fixed_once_started_except_the_stall_timeout(ros)
         TrainerNode(context=ros.context, parameter_overrides=[
             Parameter('stall_timeout_s', value=-1.0)])
     trainer = ros.add(TrainerNode(context=ros.context))
-    result = trainer.set_parameters([Parameter('traffic', value=5)])[0]
-    assert not result.successful and 'traffic is fixed once the run' in result.reason
-    for bad in (0.0, float('nan')):
-        result = trainer.set_parameters([Parameter('stall_timeout_s', value=bad)])[0]
-        assert not result.successful and 'finite and > 0' in result.reason
-    assert trainer.set_parameters([Parameter('stall_timeout_s', value=3.0)])[0].successful
-    assert trainer.p['stall_timeout_s'] == 3.0
+    # It spins the EventsExecutor, which never answers a service it serves on this rclpy:
+    # a parameter service would take a request and leave the caller waiting.
+    served = [service.srv_name for service in trainer.services]
+    assert not [name for name in served if 'parameter' in name], served
 
 
 @pytest.mark.parametrize('bag', [False, True], ids=['no-bag', 'bag'])

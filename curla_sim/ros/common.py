@@ -154,17 +154,19 @@ def make_executor(serves: bool = True):
     return SingleThreadedExecutor()
 
 
-def run_node(node_factory, args=None, finished=None) -> None:
+def run_node(node_factory, args=None, finished=None, serves: bool = True) -> None:
     """Jazzy-style main(): init, spin one node on the lockstep executor, shut down cleanly.
 
     With `finished(node) -> bool`, spinning stops once it holds (a node with an end).
+    `serves=False` for a node created without parameter services and with no service of
+    its own: it spins the EventsExecutor (`make_executor`).
     """
     exit_with_launcher()
     rclpy.init(args=args)
     node = None
     try:
         node = node_factory()
-        executor = make_executor()
+        executor = make_executor(serves)
         executor.add_node(node)
         if finished is None:
             executor.spin()

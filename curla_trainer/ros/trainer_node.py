@@ -11,8 +11,14 @@ Only the sim's statuses count: a status is used when it is well formed (every fi
 finite, possible values) and is exactly the next one of the current episode: the sim's
 episode id and step 0's stamp come with the reset reply (a service answer), step k must
 be stamped t0 + k * period. Everything else is dropped, counted per reason and logged at
-exit. The run's parameters are fixed once it has started (set-parameter requests are
-refused with the reason), except `stall_timeout_s`.
+exit.
+
+The node serves nothing: it is created without parameter services, so its parameters are
+the ones it started with, and it spins the EventsExecutor (`run_node(serves=False)`),
+whose wake-ups cost less of its own Python than SingleThreadedExecutor's. It is on the
+lockstep path of every worker, so with two workers that Python was a large share of its
+CPU (bench/README.md, "The trainer on the EventsExecutor"). It only calls services (the
+sims' resets and parameters, the agent's save), which the EventsExecutor does.
 
 The run's bag is written by the recorder node, a process of its own (rosbag2's design), so
 this node's executor serves only its own few messages a step; it is on the lockstep path
@@ -51,7 +57,6 @@ import json
 import time
 from dataclasses import dataclass
 
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -134,9 +139,6 @@ class TrainerNodeParams:
     worker`): one that goes silent is lost to the run until it is back, not waited for."""
 
 
-RUNTIME_PARAMS = ('stall_timeout_s',)
-"""Trainer parameters a set-parameters request may change; the others shape the run."""
-
 
 def new_reader_on_each(before: dict[str, frozenset], now: dict[str, frozenset]) -> bool:
     """Every topic of `before` has a reader (a GID) now that it did not have then."""
@@ -147,7 +149,7 @@ class TrainerNode(Node):
     """Drives episodes; see the module docstring."""
 
     def __init__(self, **kwargs):
-        super().__init__('curla_trainer', **kwargs)
+        super().__init__('curla_trainer', start_parameter_services=False, **kwargs)
         p = {**declare_config(self, TrainerParams), **declare_config(self, TrainerNodeParams)}
         self.p = p
         for name in ('stall_timeout_s', 'recorder_wait_s'):
@@ -202,7 +204,6 @@ class TrainerNode(Node):
         self._old_readers: dict[str, frozenset] | None = None
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.2, self._watchdog, clock=steady)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
 
     @property
     def phase(self) -> Phase:
@@ -213,21 +214,6 @@ class TrainerNode(Node):
     def sequence(self):
         """Worker 0's StatusSequence (the only one with one worker)."""
         return self.slots[0].sequence
-
-    def _on_set_parameters(self, params) -> SetParametersResult:
-        for param in params:
-            if param.name in RUNTIME_PARAMS:
-                problem = seconds_problem(param.name, param.value)
-                if problem:
-                    return SetParametersResult(successful=False, reason=problem)
-            elif param.name in self.p:
-                return SetParametersResult(successful=False, reason=(
-                    f'{param.name} is fixed once the run has started (the trainer read it at '
-                    f'start); only {", ".join(RUNTIME_PARAMS)} can change at runtime'))
-        for param in params:
-            if param.name in RUNTIME_PARAMS:
-                self.p[param.name] = float(param.value)
-        return SetParametersResult(successful=True)
 
     def _who(self, k: int) -> str:
         """A log line's worker prefix: none with one worker."""
@@ -652,7 +638,7 @@ def main(args=None) -> None:
             done.append(True)
         return bool(done)
 
-    run_node(TrainerNode, args, finished=finished)
+    run_node(TrainerNode, args, finished=finished, serves=False)
     if not done:
         sys.exit(1)
 
