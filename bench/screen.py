@@ -95,6 +95,7 @@ def run_seed(args, seed: int) -> int:
     run_dir = Path(args.runs_dir) / name
     out = Path(args.out) / args.arm / f'seed{seed}'
     log = Path(args.runs_dir) / f'{name}.log'
+    mode = ('--no-bag',) if args.graph else ('--in-process',)
     run_dir.parent.mkdir(parents=True, exist_ok=True)
     if args.continue_from and not run_dir.exists():
         continue_run(Path(args.runs_dir) / f'{args.continue_from}-s{seed}', run_dir,
@@ -102,13 +103,13 @@ def run_seed(args, seed: int) -> int:
     if trained_steps(run_dir) >= args.total_steps and (out / 'metrics.csv').exists():
         cmd = None  # trained and copied: only final evaluations may be missing
     elif (run_dir / STATE_FILE).exists():
-        cmd = curla('train', '--in-process', '--resume', str(run_dir),
+        cmd = curla('train', *mode, '--resume', str(run_dir),
                     '--total-steps', str(args.total_steps))
     else:
         params_file = Path(args.runs_dir) / f'{name}.params.yaml'
         params_file.write_text(yaml.safe_dump(arm_params(args.arm, Path(args.arms))))
         switch = args.switch_step if args.switch_step is not None else args.total_steps
-        cmd = curla('train', '--in-process', '--params', str(params_file), '--run', name,
+        cmd = curla('train', *mode, '--params', str(params_file), '--run', name,
                     '--runs-dir', str(args.runs_dir), '--agent', args.agent,
                     '--seed', str(seed), '--total-steps', str(args.total_steps),
                     '--switch-step', str(switch),
@@ -186,9 +187,9 @@ def _final(block: str, figures: tuple | None) -> str:
 
 def report(out: Path, arms: Sequence[str]) -> str:
     """A markdown table of every seed of `arms` under `out` (docs/results/learning)."""
-    lines = ['| arm | seed | steps | first evaluation lap (steps) | evaluations: laps (km/h) at '
-             'k steps | stable | final: ' + ' / '.join(FINAL_BLOCKS) + ' laps (km/h), '
-             'traffic collisions/km |',
+    lines = ['| arm | seed | steps | first evaluation lap: steps (wall time) | evaluations: '
+             'laps (km/h) at k steps | stable | final: ' + ' / '.join(FINAL_BLOCKS)
+             + ' laps (km/h), traffic collisions/km |',
              '|---|---|---|---|---|---|---|']
     for arm in arms:
         for seed_dir in sorted((out / arm).glob('seed*'), key=lambda p: int(p.name[4:])):
@@ -197,8 +198,10 @@ def report(out: Path, arms: Sequence[str]) -> str:
                               for k, laps, kmh in row['evals'])
             final = ' / '.join(_final(block, row['final'].get(block)) for block in FINAL_BLOCKS)
             first = row['first_lap_steps']
+            first = ('never' if first is None
+                     else f'{first:,} ({row["first_lap_wall_s"] / 60:.1f} min)')
             lines.append(f'| {arm} | {seed_dir.name[4:]} | {row["steps"]:,} | '
-                         f'{"never" if first is None else f"{first:,}"} | {evals} | '
+                         f'{first} | {evals} | '
                          f'{"yes" if row["stable"] else "no"} | {final} |')
     return '\n'.join(lines) + '\n'
 
@@ -219,6 +222,10 @@ def main(argv=None) -> int:
     parser.add_argument('--continue-from', metavar='ARM0',
                         help="start each seed from the end of ARM0's run of that seed")
     parser.add_argument('--jobs', type=int, default=2)
+    parser.add_argument('--graph', action='store_true',
+                        help='train through the graph (`curla train --no-bag`, the nodes as '
+                             'processes) instead of in-process; use --jobs 1 and a quiet '
+                             'machine when the wall time is what is measured')
     parser.add_argument('--final-eval', action='store_true')
     parser.add_argument('--runs-dir', default=str(ROOT / 'runs' / 'screens'))
     parser.add_argument('--out', default=str(ROOT / 'docs' / 'results' / 'learning'))

@@ -37,7 +37,7 @@ def test_first_lap_and_stability_follow_the_evaluations(tmp_path):
     assert rows[2]['first_lap_steps'] is None and not rows[2]['stable']   # never capped
     table = screen.report(tmp_path, ['a']).splitlines()
     assert len(table) == 2 + 3
-    assert table[2].startswith('| a | 0 | 4,500 | 1,500 |') and '| yes |' in table[2]
+    assert table[2].startswith('| a | 0 | 4,500 | 1,500 (0.2 min) |') and '| yes |' in table[2]
     assert '3.00 (56) / - /' in table[2] and '| never |' in table[4]
 
 
@@ -77,14 +77,17 @@ def test_a_seed_trained_to_the_budget_and_copied_is_not_resumed_again(tmp_path, 
     calls = []
     monkeypatch.setattr(screen.subprocess, 'call', lambda cmd, **kw: calls.append(cmd) or 0)
     args = argparse.Namespace(arm='a', runs_dir=str(tmp_path / 'runs'), out=str(tmp_path / 'out'),
-                              total_steps=500, final_eval=False, continue_from=None)
+                              total_steps=500, final_eval=False, continue_from=None,
+                              graph=False)
     assert screen.run_seed(args, 0) == 0
     assert calls == [] and (out / 'metrics.csv').read_text() == 'copied\n'
     args.total_steps = 600  # a larger budget resumes it
     (run_dir / 'metrics.csv').write_text('resumed\n')
     (run_dir / 'params.yaml').write_text('{}\n')
+    args.graph = True  # through the graph: the nodes as processes, no bag
     assert screen.run_seed(args, 0) == 0
     assert '--resume' in calls[0] and (out / 'metrics.csv').read_text() == 'resumed\n'
+    assert '--no-bag' in calls[0] and '--in-process' not in calls[0]
     assert screen.trained_steps(tmp_path / 'nowhere') == 0
 
 
