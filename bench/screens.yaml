@@ -99,3 +99,11 @@ sb3clip_ema_lapstart:
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 max_grad_norm: 0.5, eval_ema: 0.99}
   curla_trainer: {start_policy: lap_start}
+sb3clip_ema_stack4:
+  # sb3clip_ema with the last 4 observations as the policy input (`obs_stack: 4`, 0.15 s of
+  # driving at 20 Hz, SB3's VecFrameStack default): one latent shows where the road is, not
+  # how fast it is turning, and the commands of one step not the ones before; at 50-55 km/h
+  # the 60 m curve still ended 24 of the last 60 training episodes of sb3clip_ema_lapstart
+  # seed 0 while its evaluations drove 3 laps, and every arm's evaluations fall back.
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 4}

@@ -21,7 +21,7 @@ import logging
 import math
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
@@ -79,7 +79,7 @@ PPO_PARAMS = ('lr', 'horizon', 'batch_size', 'epochs', 'gamma', 'gae_lambda', 'c
               'entropy_coef', 'value_coef', 'initial_std', 'z_dim', 'max_grad_norm',
               'action_distribution', 'eval_expected_action', 'seed', 'advantage_norm',
               'adam_eps', 'weight_init', 'mean_init_scale', 'bound_coef', 'lr_anneal_steps',
-              'eval_ema', 'action_low', 'action_high')
+              'eval_ema', 'action_low', 'action_high', 'obs_stack')
 
 
 def agent_params_defaults() -> dict:
@@ -191,6 +191,8 @@ class _Worker:
     """The frozen networks an evaluation acts with (several workers only)."""
     norm_snapshot: ObsNormalizer | None = None
     """The frozen observation statistics of that evaluation."""
+    recent: list = field(default_factory=list)
+    """The episode's last `obs_stack` observations, the newest first (`_stacked`)."""
 
 
 class OnlineAgent:
@@ -267,14 +269,16 @@ class OnlineAgent:
     def _step(self, wk: _Worker, k: int, latent, measurements, reward, done, step, truncated,
               now) -> StepOutcome:
         obs, obs_problem = self._observation(latent, measurements)
-        if obs is not None and self.obs_norm is not None:
-            obs = self._normalized(wk, obs)
         reward_ok = reward is not None and math.isfinite(float(reward))
         warning = None
 
         if step == wk.last_step and not done and wk.last_action is not None:
             return StepOutcome(wk.last_action, None,
                                f'step {step} repeated; resent its action, recorded nothing')
+        if obs is not None:
+            obs = self._stacked(wk, obs, step)
+            if self.obs_norm is not None:
+                obs = self._normalized(wk, obs)
         if wk.held is not None:
             # The held step was never answered: the loop moved on without it (a reset).
             warning = f'worker {k}: step {step} arrived while step {wk.last_step} was held'
@@ -317,6 +321,19 @@ class OnlineAgent:
             wk.held, wk.held_since, wk.last_action = obs, now, None
             return StepOutcome(None, metrics, warning, released)
         return StepOutcome(self._act(wk, k, obs), metrics, warning, released)
+
+    def _stacked(self, wk: _Worker, obs: np.ndarray, step: int) -> np.ndarray:
+        """The policy input of this step: its observation and the episode's previous ones.
+
+        With `obs_stack` k the newest k observations, newest first; step 0 fills the stack
+        with itself, so an episode never sees the last one's. A step whose observation was
+        rejected adds nothing (the next one stacks on the last good one).
+        """
+        k = self.ppo.obs_stack
+        if k == 1:
+            return obs
+        wk.recent = [obs] * k if step == 0 or not wk.recent else [obs] + wk.recent[:k - 1]
+        return np.concatenate(wk.recent)
 
     def _normalized(self, wk: _Worker, obs: np.ndarray) -> np.ndarray:
         """The policy input: training updates the statistics first; evaluation reads them."""

@@ -112,6 +112,40 @@ def test_skipped_step_warns_and_repeated_step_resends():
 
 
 @pytest.mark.unit
+def test_a_stacked_observation_is_the_episodes_last_ones_newest_first(tmp_path):
+    a = agent(obs_stack=3)
+    assert a.ppo.obs_dim == 3 * 7 and a.learner.buffer.obs.shape[1] == 21
+    frames = [LAT + k for k in range(5)]
+    one = [np.concatenate([f, MEAS * a._scale]) for f in frames]
+    for k in range(3):
+        a.on_step(frames[k], MEAS, 1.0, False, k)
+    a.on_step(frames[3], MEAS, 1.0, False, 3)   # a repeat of step 3 adds no frame
+    a.on_step(frames[4], MEAS, 1.0, False, 3)
+    bad = LAT.copy()
+    bad[0] = np.nan
+    a.on_step(bad, MEAS, 1.0, False, 4)         # rejected: stacks nothing
+    buf = a.learner.buffer
+    np.testing.assert_allclose(buf.obs[0], np.concatenate([one[0]] * 3), rtol=1e-6)
+    np.testing.assert_allclose(buf.obs[1], np.concatenate([one[1], one[0], one[0]]), rtol=1e-6)
+    np.testing.assert_allclose(buf.obs[2], np.concatenate([one[2], one[1], one[0]]), rtol=1e-6)
+    a.on_step(frames[4], MEAS, 1.0, False, 5)
+    np.testing.assert_allclose(a.workers[0].pending.obs,
+                               np.concatenate([one[4], one[3], one[2]]), rtol=1e-6)
+    # A new episode never sees the last one's frames.
+    a.on_step(frames[1], MEAS, -10.0, True, 6)
+    a.on_step(frames[2], MEAS, 0.0, False, 0)
+    np.testing.assert_allclose(a.workers[0].pending.obs, np.concatenate([one[2]] * 3),
+                               rtol=1e-6)
+    # The stack shapes the networks: a checkpoint loads only into the same stack.
+    a.save(tmp_path / 'a.pt')
+    with pytest.raises(CheckpointError, match='obs_stack'):
+        agent(obs_stack=2).load(tmp_path / 'a.pt')
+    assert OnlineAgent.from_file(tmp_path / 'a.pt').ppo.obs_stack == 3
+    with pytest.raises(ConfigError, match='obs_stack must be >= 1'):
+        agent(obs_stack=0)
+
+
+@pytest.mark.unit
 def test_wrong_shape_warns_without_crash():
     a = agent()
     outcome = a.on_step(np.zeros(3), MEAS, 0.0, False, 0)

@@ -73,6 +73,11 @@ class PPOConfig:
     """Feature vector size before the measurements: the VAE latent z_dim (Table 1)."""
     n_measurements: int = 3
     """Measurements appended to the latent: steer, throttle, speed (sec 3.1, Fig 3)."""
+    obs_stack: int = 1
+    """The policy input is the last `obs_stack` observations (latent + measurements), the
+    newest first; an episode's first steps repeat its step 0. 1 = the paper's single
+    observation. Not in the reference: a short frame stack (DQN's, SB3's VecFrameStack),
+    so that the input shows how the road and the car's own commands are changing."""
     action_low: tuple[float, ...] = (-1.0, 0.0)
     """Lower bound per action: steer -1, pedal 0 (sec 3.1: throttle only). A pedal bound
     below 0 lets the agent brake (`Control.from_action`; the sim's use_brake on)."""
@@ -153,6 +158,7 @@ class PPOConfig:
             (self.value_coef >= 0.0, f'value_coef must be >= 0, got {self.value_coef}'),
             (self.max_grad_norm >= 0.0,
              f'max_grad_norm must be >= 0 (0 = off), got {self.max_grad_norm}'),
+            (self.obs_stack >= 1, f'obs_stack must be >= 1, got {self.obs_stack}'),
             (self.z_dim >= 0 and self.n_measurements >= 0 and self.obs_dim >= 1,
              f'z_dim + n_measurements must be >= 1, got {self.z_dim} + {self.n_measurements}'),
             (len(self.action_low) == len(self.action_high) >= 1,
@@ -177,7 +183,12 @@ class PPOConfig:
 
     @property
     def obs_dim(self) -> int:
-        """Size of the policy input: latent plus measurements."""
+        """Size of the policy input: latent plus measurements, `obs_stack` times."""
+        return self.step_obs_dim * self.obs_stack
+
+    @property
+    def step_obs_dim(self) -> int:
+        """Size of one step's observation: latent plus measurements."""
         return self.z_dim + self.n_measurements
 
     @property

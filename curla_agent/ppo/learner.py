@@ -18,9 +18,9 @@ from curla_sim.configtools import config_to_dict
 
 # Config fields a checkpoint must agree on to be loaded: the tensor shapes, and what the
 # mean head's output means. Checkpoints from before a field existed count as its default.
-_MATCH_FIELDS = ('z_dim', 'n_measurements', 'action_low', 'action_high', 'pi_hidden',
-                 'vf_hidden', 'action_distribution')
-_MATCH_DEFAULTS = {'action_distribution': 'clipped'}
+_MATCH_FIELDS = ('z_dim', 'n_measurements', 'obs_stack', 'action_low', 'action_high',
+                 'pi_hidden', 'vf_hidden', 'action_distribution')
+_MATCH_DEFAULTS = {'action_distribution': 'clipped', 'obs_stack': 1}
 
 
 class Act(NamedTuple):
