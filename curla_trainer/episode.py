@@ -211,7 +211,8 @@ class EpisodeRecord:
     start_s: float
     """Start position along the lap, m of arc length."""
     wall_time_s: float = 0.0
-    """Unix time when the episode ended (set by the trainer; 0 when unknown)."""
+    """Seconds of the run's training when the episode ended (set by the trainer from the
+    run's start; a resumed run counts on from its last kept row; 0 when unknown)."""
     total_steps: int = 0
     """Training environment steps of the run up to the end of this episode (evaluation
     episodes add none: theirs is the count they were evaluated at)."""

@@ -40,7 +40,13 @@ from curla_trainer.episode import (
     step_status,
 )
 from curla_trainer.errors import ConfigError
-from curla_trainer.metrics import METRICS_FILE, MetricsWriter, TensorBoardLogger, truncate_after
+from curla_trainer.metrics import (
+    METRICS_FILE,
+    MetricsWriter,
+    TensorBoardLogger,
+    read_records,
+    truncate_after,
+)
 from curla_trainer.rewards import DEFAULT_CONFIG, RewardConfig, StepReward
 
 STATE_FILE = 'trainer_state.json'
@@ -323,10 +329,17 @@ class TrainerCore:
         # Counters and stage come from the saved state, the schedule from `config`, so a
         # resumed run may also be extended (a larger train_episodes).
         curriculum = Curriculum(saved.agent, config.curriculum, saved.state, track_length_m)
+        ran_s = 0.0
         if (run_dir / METRICS_FILE).exists():
             truncate_after(run_dir / METRICS_FILE, curriculum.state.episodes_started,
                            drop=curriculum.state.lost_episodes)
-        return cls(config, track_length_m, run_dir, curriculum)
+            kept = read_records(run_dir / METRICS_FILE)
+            ran_s = max((r.wall_time_s for r in kept), default=0.0)
+        core = cls(config, track_length_m, run_dir, curriculum)
+        # The run's clock goes on from its last kept row (the time stopped not counted),
+        # so wall time to a result means the same in a resumed run as in one not stopped.
+        core._t_start -= ran_s
+        return core
 
     # --- episodes --------------------------------------------------------------------
     @property

@@ -1,5 +1,7 @@
 """Step budgets: the schedule, the cut episode, the cumulative count, resume; EvalSchedule."""
 
+import dataclasses
+
 import pytest
 
 from curla_trainer.curriculum import (
@@ -287,6 +289,24 @@ def test_resume_keeps_train_steps(tmp_path):
     # and the resumed episodes are the same ones, field for field (but wall time)
     for a, b in zip(rest, expected[2:], strict=True):
         assert {**a.as_row(), 'wall_time_s': 0} == {**b.as_row(), 'wall_time_s': 0}
+
+
+def test_a_resumed_runs_wall_time_goes_on_from_its_last_kept_row(tmp_path):
+    run = tmp_path / 'run'
+    first = TrainerCore(budget_config(), LAP_M, run)
+    run_core(first, episodes=2)
+    first.save_state()
+    first.close()
+    kept = read_records(run / 'metrics.csv')
+    (run / 'metrics.csv').unlink()
+    writer = MetricsWriter(run / 'metrics.csv')  # as if the run had trained for an hour
+    for record in (kept[0], dataclasses.replace(kept[1], wall_time_s=3600.0)):
+        writer.write(record)
+    writer.close()
+    again = TrainerCore.resume(budget_config(), LAP_M, run)
+    rest = [r for r, _ in run_core(again)]
+    again.close()
+    assert 3600.0 < rest[0].wall_time_s < 3600.0 + 60.0
 
 
 def test_resume_may_extend_the_budget(tmp_path):
