@@ -164,7 +164,9 @@ def seed_row(seed_dir: Path) -> dict:
             final[block] = (summary['laps_mean'], summary['avg_speed_kmh_mean'],
                             summary['collisions_per_km_mean'])
     return {
-        'steps': records[-1].total_steps if records else 0,
+        # The most, not the last row's: with several workers an evaluation started before
+        # the budget's end may be the last row written.
+        'steps': max((r.total_steps for r in records), default=0),
         'first_lap_steps': first_lap.total_steps if first_lap else None,
         'first_lap_wall_s': first_lap.wall_time_s if first_lap else None,
         'evals': [(r.total_steps, r.laps, r.avg_speed_kmh) for r in evals],

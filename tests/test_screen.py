@@ -100,3 +100,12 @@ def test_a_screen_arm_may_name_a_ppo_preset_as_a_study_arm_does(tmp_path):
     agent = params['curla_agent']['ros__parameters']
     assert {k: agent[k] for k in ppo_presets()['tuned']} == ppo_presets()['tuned']
     assert params['curla_trainer']['ros__parameters']['end_on_collision'] is True
+
+
+def test_a_seeds_steps_are_its_most_not_its_last_rows(tmp_path):
+    # With several workers an evaluation that began before the budget's end can be the
+    # last row written, stamped with the steps at its start.
+    with MetricsWriter(tmp_path / 'metrics.csv') as writer:
+        writer.write(make_record(0, evaluation=False, laps=0.1, total_steps=25_000))
+        writer.write(make_record(1, evaluation=True, laps=3.0, total_steps=19_975))
+    assert screen.seed_row(tmp_path)['steps'] == 25_000
