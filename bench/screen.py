@@ -103,6 +103,12 @@ def run_seed(args, seed: int) -> int:
     if trained_steps(run_dir) >= args.total_steps and (out / 'metrics.csv').exists():
         cmd = None  # trained and copied: only final evaluations may be missing
     elif (run_dir / STATE_FILE).exists():
+        switch = launch.node_params(launch.load_yaml(run_dir / 'params.yaml'),
+                                    'curla_trainer').get('switch_step', 0)
+        if 0 < switch < args.total_steps and not args.continue_from:
+            print(f'{name}: resumed to {args.total_steps:,} steps, its curriculum switch stays '
+                  f'at {switch:,} (a resume keeps its schedule): the steps past it are '
+                  'stage 2, in traffic', flush=True)
         cmd = curla('train', *mode, '--resume', str(run_dir),
                     '--total-steps', str(args.total_steps))
     else:

@@ -62,7 +62,8 @@ def test_a_continued_seed_is_a_copy_with_the_new_arms_overrides(tmp_path):
         screen.continue_run(tmp_path / 'missing', tmp_path / 'c-s0', {})
 
 
-def test_a_seed_trained_to_the_budget_and_copied_is_not_resumed_again(tmp_path, monkeypatch):
+def test_a_seed_trained_to_the_budget_and_copied_is_not_resumed_again(tmp_path, monkeypatch,
+                                                                     capsys):
     import argparse
 
     run_dir, out = tmp_path / 'runs' / 'a-s0', tmp_path / 'out' / 'a' / 'seed0'
@@ -81,13 +82,15 @@ def test_a_seed_trained_to_the_budget_and_copied_is_not_resumed_again(tmp_path, 
                               graph=False)
     assert screen.run_seed(args, 0) == 0
     assert calls == [] and (out / 'metrics.csv').read_text() == 'copied\n'
-    args.total_steps = 600  # a larger budget resumes it
+    args.total_steps = 600  # a larger budget resumes it, and says past its switch is stage 2
     (run_dir / 'metrics.csv').write_text('resumed\n')
-    (run_dir / 'params.yaml').write_text('{}\n')
+    (run_dir / 'params.yaml').write_text(
+        'curla_trainer:\n  ros__parameters:\n    switch_step: 500\n')
     args.graph = True  # through the graph: the nodes as processes, no bag
     assert screen.run_seed(args, 0) == 0
     assert '--resume' in calls[0] and (out / 'metrics.csv').read_text() == 'resumed\n'
     assert '--no-bag' in calls[0] and '--in-process' not in calls[0]
+    assert 'its curriculum switch stays at 500' in capsys.readouterr().out
     assert screen.trained_steps(tmp_path / 'nowhere') == 0
 
 
