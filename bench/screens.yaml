@@ -107,3 +107,14 @@ sb3clip_ema_stack4:
   # seed 0 while its evaluations drove 3 laps, and every arm's evaluations fall back.
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 4}
+sb3clip_ema_traffic_brake:
+  # sb3clip_ema's stage-1 policies (no brake, 150k steps) given a brake for stage 2 only:
+  # `--continue-from sb3clip_ema --total-steps 250000`, the pedal's box widened to
+  # [-0.25, 1] (a linear-mean checkpoint loads into a wider box), 20 cars, a collision
+  # ending the episode. A brake from the start cost stage 1 the lap (sb3clip_ema_brake);
+  # without one, an ideal follower still touches the platoon 0.23 times a km
+  # (bench/traffic_bound.py).
+  curla_sim: {use_brake: true}
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5, eval_ema: 0.99, action_low: [-1.0, -0.25]}
+  curla_trainer: {end_on_collision: true}

@@ -422,3 +422,28 @@ def test_normalizing_agent_learns_the_statistics_in_training_only_and_keeps_them
     agent().save(tmp_path / 'plain.pt')
     with pytest.raises(CheckpointError, match='observation statistics'):
         c.load(tmp_path / 'plain.pt')
+
+
+@pytest.mark.unit
+def test_a_linear_checkpoint_loads_into_a_wider_action_box_and_a_tanh_mapped_one_does_not(
+        tmp_path):
+    from curla_agent.ppo import PPOLearner
+
+    for name in ('linear', 'clipped'):
+        trained = agent(action_distribution=name)
+        trained.learner.save(tmp_path / f'{name}.pt')
+        brake = dataclasses.replace(TINY, action_distribution=name, action_low=(-1.0, -0.25))
+        if name == 'linear':
+            # Its mean is in action units: the same weights, the same raw action.
+            widened = PPOLearner(brake)
+            widened.load(tmp_path / 'linear.pt')
+            obs = np.concatenate([LAT, MEAS])
+            assert widened.value(obs) == pytest.approx(trained.learner.value(obs))
+        else:
+            # A tanh-mapped mean means another action in another box.
+            with pytest.raises(CheckpointError, match='action_low'):
+                PPOLearner(brake).load(tmp_path / 'clipped.pt')
+    three = dataclasses.replace(TINY, action_distribution='linear', action_low=(-1.0, 0.0, 0.0),
+                                action_high=(1.0, 1.0, 1.0))
+    with pytest.raises(CheckpointError, match='action_low'):  # another number of actions
+        PPOLearner(three).load(tmp_path / 'linear.pt')

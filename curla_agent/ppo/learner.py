@@ -329,6 +329,12 @@ class PPOLearner:
         mine = config_to_dict(self.config)
         wrong = {k: (saved.get(k), mine[k]) for k in _MATCH_FIELDS
                  if tuple_if_list(saved.get(k)) != tuple_if_list(mine[k])}
+        if (saved.get('action_distribution') == mine['action_distribution'] == 'linear'
+                and len(saved['action_low']) == len(mine['action_low'])):
+            # The linear mean is in action units and unbounded: the box only clips what the
+            # env gets (and sets the bound loss), so it may change, e.g. a brake for traffic.
+            wrong.pop('action_low', None)
+            wrong.pop('action_high', None)
         if wrong:
             raise CheckpointError(
                 'checkpoint does not fit this model; (saved, configured) differ: '
