@@ -184,12 +184,7 @@ class PPOConfig:
     @property
     def obs_dim(self) -> int:
         """Size of the policy input: latent plus measurements, `obs_stack` times."""
-        return self.step_obs_dim * self.obs_stack
-
-    @property
-    def step_obs_dim(self) -> int:
-        """Size of one step's observation: latent plus measurements."""
-        return self.z_dim + self.n_measurements
+        return (self.z_dim + self.n_measurements) * self.obs_stack
 
     @property
     def action_dim(self) -> int:

@@ -139,7 +139,6 @@ class TrainerNodeParams:
     worker`): one that goes silent is lost to the run until it is back, not waited for."""
 
 
-
 def new_reader_on_each(before: dict[str, frozenset], now: dict[str, frozenset]) -> bool:
     """Every topic of `before` has a reader (a GID) now that it did not have then."""
     return all(now.get(topic, frozenset()) - gids for topic, gids in before.items())
