@@ -59,7 +59,10 @@ any order between workers. The rules, each the one-worker rule read for N:
 - The start checkpoint is shared: any training episode's progress moves it; each episode in
   flight keeps the start it began at.
 - A switch (fixed at a step or episode count, or gated by evaluation rounds) happens when
-  the finished counters reach it and applies to plans started after it.
+  the finished counters reach it and applies to plans started after it. A fixed switch at
+  (or past) the end of the budget never happens: no training is left for stage 2, so the
+  rounds owed at the end evaluate the stage-1 policy in stage 1. A run resumed to a larger
+  budget switches at its resume.
 - Resume: the saved state counts finished episodes only. Episodes in flight at the save are
   lost (nothing of them was counted) and the workers start fresh ones. Lost numbers (and
   training indices) above every finished one are given again; one below a finished
@@ -563,11 +566,12 @@ class Curriculum:
     def _apply_fixed_switch(self) -> None:
         if self.state.switched_at is not None:
             return
-        if self.config.step_budget:
-            due = self.state.train_steps >= self.config.switch_at_step
+        cfg = self.config
+        if cfg.step_budget:
+            at, done, budget = cfg.switch_at_step, self.state.train_steps, cfg.total_steps
         else:
-            due = self.state.train_done >= self.config.switch_episode
-        if due:
+            at, done, budget = cfg.switch_episode, self.state.train_done, cfg.train_episodes
+        if at < budget and done >= at:
             self.state.switched_at = self.state.train_done
 
     def next_episode(self, worker: int = 0) -> EpisodePlan | None:

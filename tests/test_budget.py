@@ -117,6 +117,27 @@ def test_explicit_switch_step_and_fraction():
         CurriculumConfig(total_steps=1000, switch_fraction=1.5)
 
 
+@pytest.mark.parametrize('budget', ['steps', 'episodes'])
+def test_a_switch_at_the_end_of_the_budget_never_happens_until_the_budget_grows(budget):
+    # A screen of stage 1 puts the switch at its budget; the round owed at the end must
+    # evaluate the stage-1 policy on the empty lap, not in stage 2's traffic.
+    if budget == 'steps':
+        cfg = CurriculumConfig(total_steps=100, switch_step=100, eval_every_steps=100)
+    else:
+        cfg = CurriculumConfig(train_episodes=1, switch_episode=1, eval_every=1)
+    cur = Curriculum.from_name('curla', cfg)
+    cur.report(0, False, 0.5, steps=100)
+    plan = cur.next_episode()
+    assert (plan.evaluation, plan.stage, plan.traffic, plan.penalty) == (True, 1, 0, False)
+    cur.report(plan.episode, True, 0.5)
+    assert cur.finished and cur.state.switched_at is None and cur.stage == 1
+    # Resumed to a larger budget (a stage-2 continuation), it switches at once.
+    larger = (dataclasses.replace(cfg, total_steps=200) if budget == 'steps'
+              else dataclasses.replace(cfg, train_episodes=2))
+    again = Curriculum(cur.agent, larger, cur.saved_state())
+    assert again.state.switched_at == 1 and again.next_episode().stage == 2
+
+
 def test_episode_budget_ignores_steps_and_has_no_steps_left():
     cur = Curriculum.from_name('curla', CurriculumConfig(train_episodes=2, switch_episode=1,
                                                          eval_every=0))
