@@ -118,3 +118,13 @@ sb3clip_ema_traffic_brake:
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 max_grad_norm: 0.5, eval_ema: 0.99, action_low: [-1.0, -0.25]}
   curla_trainer: {end_on_collision: true}
+sb3clip_ema_sde:
+  # sb3clip_ema exploring with gSDE (`sde_sample_freq: 4`: the noise h(s) theta, theta drawn
+  # every 4 steps, 0.2 s; rl-zoo's CarRacing setting), sigma 0.05 per entry so that a step's
+  # spread starts near the preset's 0.4 (measured: the initial policy's last hidden layer has
+  # |h|^2 = 70 on the lap's first 400 states, so 0.05 * sqrt(70) = 0.42). Every arm so far
+  # trained with step-to-step white noise of 0.37-0.41 on the steering while its evaluations
+  # fell from 3 laps: smooth noise explores lines through a curve instead of jitter, and its
+  # spread can differ from straight to curve.
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5, eval_ema: 0.99, sde_sample_freq: 4, initial_std: 0.05}

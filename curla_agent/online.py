@@ -79,7 +79,7 @@ PPO_PARAMS = ('lr', 'horizon', 'batch_size', 'epochs', 'gamma', 'gae_lambda', 'c
               'entropy_coef', 'value_coef', 'initial_std', 'z_dim', 'max_grad_norm',
               'action_distribution', 'eval_expected_action', 'seed', 'advantage_norm',
               'adam_eps', 'weight_init', 'mean_init_scale', 'bound_coef', 'lr_anneal_steps',
-              'eval_ema', 'action_low', 'action_high', 'obs_stack')
+              'eval_ema', 'action_low', 'action_high', 'obs_stack', 'sde_sample_freq')
 
 
 def agent_params_defaults() -> dict:
@@ -345,7 +345,7 @@ class OnlineAgent:
     def _act(self, wk: _Worker, k: int, obs: np.ndarray) -> np.ndarray:
         evaluation = wk.mode is AgentMode.EVAL
         act = self.learner.act(obs, deterministic=evaluation, expected=wk.expected,
-                               model=wk.snapshot if evaluation else None)
+                               model=wk.snapshot if evaluation else None, stream=k)
         if not evaluation:
             wk.pending = _Pending(obs, act.raw_action, act.log_prob, act.value)
         wk.last_action = act.action

@@ -139,6 +139,18 @@ class PPOConfig:
     average is what a checkpoint's policy part holds (`curla eval`, `export_policy`,
     `best.pt`), so every evaluation sees the same policy. 0 = off: evaluation acts with the
     learned networks, as in the reference."""
+    sde_sample_freq: int = 0
+    """0 = a fresh Gaussian noise every step (the reference). k >= 1: generalized
+    state-dependent exploration (gSDE, Raffin, Kober and Stulp, CoRL 2021; SB3's `use_sde` with
+    `sde_sample_freq=k`; not in the reference): a step's noise is h(s) theta, with h(s) the
+    policy's last hidden layer (no gradient flows into it from the noise) and theta a
+    (hidden, action_dim) matrix of N(0, sigma_ij^2) entries, drawn anew every k sampled
+    steps of a rollout worker and after every update. So pi(a | s) = N(mean(s),
+    h(s)^2 @ sigma^2): the noise changes smoothly with the state instead of jittering step
+    to step, and evaluation's E[clip(a)] uses that state-dependent spread. log_std is the
+    (hidden, action_dim) matrix log sigma, every entry starting at log(initial_std) (SB3's
+    log_std_init; a step's spread is then about initial_std * |h(s)|). Gaussian
+    distributions only."""
 
     def __post_init__(self):
         coerce_fields(self)
@@ -171,6 +183,10 @@ class PPOConfig:
             (self.bound_coef >= 0.0, f'bound_coef must be >= 0, got {self.bound_coef}'),
             (0.0 <= self.eval_ema < 1.0,
              f'eval_ema must be in [0, 1) (0 = off), got {self.eval_ema}'),
+            (self.sde_sample_freq >= 0,
+             f'sde_sample_freq must be >= 0 (0 = off), got {self.sde_sample_freq}'),
+            (self.sde_sample_freq == 0 or self.action_distribution is not ActionDistribution.BETA,
+             "sde_sample_freq needs a Gaussian policy; 'beta' has no noise matrix"),
             (self.bound_coef == 0.0 or self.action_distribution is ActionDistribution.LINEAR,
              f'bound_coef applies to the linear mean only, not to '
              f'{self.action_distribution.value!r} (its mean cannot leave the box, or it is '
@@ -185,6 +201,11 @@ class PPOConfig:
     def obs_dim(self) -> int:
         """Size of the policy input: latent plus measurements, `obs_stack` times."""
         return (self.z_dim + self.n_measurements) * self.obs_stack
+
+    @property
+    def sde(self) -> bool:
+        """The policy explores with gSDE (`sde_sample_freq` > 0)."""
+        return self.sde_sample_freq > 0
 
     @property
     def action_dim(self) -> int:

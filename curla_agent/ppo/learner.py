@@ -88,11 +88,16 @@ class PPOLearner:
         self._high_t = torch.tensor(self.config.action_high, dtype=torch.float32)
         self._low = self._low_t.numpy()
         self._width = (self._high_t - self._low_t).numpy()
+        self._sde_noise: list[torch.Tensor | None] = [None] * int(streams)
+        """gSDE: each stream's noise matrix theta (None: draw one at its next sample)."""
+        self._sde_age = [0] * int(streams)
+        """gSDE: samples each stream has taken with its matrix."""
 
     # -- acting ---------------------------------------------------------------------------
 
     def act(self, obs: np.ndarray, deterministic: bool = False,
-            expected: bool | None = None, model: ActorCritic | None = None) -> Act:
+            expected: bool | None = None, model: ActorCritic | None = None,
+            stream: int = 0) -> Act:
         """Sample a raw action ~ pi(. | obs), or take the evaluation action, for one obs.
 
         `expected` picks the evaluation action for this call: E[clip(a)] (True) or
@@ -100,7 +105,8 @@ class PPOLearner:
         checkpoint holds, and nothing for the squashed distribution (tanh(mean) either way)
         or the Beta (its box-mapped mean is E[a]). `model` acts in place of the learner's
         own networks for a deterministic action (a `snapshot()` of them, so an evaluation
-        sees one fixed policy while others learn).
+        sees one fixed policy while others learn). `stream` is the rollout worker a sample
+        is for: with gSDE each has its own noise matrix.
         """
         if model is not None and not deterministic:
             raise CurlaAgentError('act(model=...) takes deterministic actions only')
@@ -111,18 +117,25 @@ class PPOLearner:
             value = float(model.value(x)[0])
             if model.beta:
                 return self._act_beta(x, value, deterministic, model)
-            mean = model.mean(x)[0]
+            hidden = model.pi_body(x)
+            mean = model.mean_of(hidden)[0]
             if deterministic:
                 raw, log_prob = mean, float('nan')
-                action = self._eval_action(mean, expected, model)
+                action = self._eval_action(mean, expected, model, hidden)
             else:
-                noise = torch.randn(mean.shape, generator=self.generator)
-                log_std = self.model.log_std
-                raw = torch.addcmul(mean, log_std.exp(), noise)
-                # log N(mean + std * noise; mean, std), without recomputing (raw - mean) / std
+                if model.sde:
+                    std = model.sde_std(hidden)[0]
+                    raw = mean + (hidden @ self._sde_matrix(stream))[0]
+                    noise = (raw - mean) / std
+                    log_std = std.log()
+                else:
+                    noise = torch.randn(mean.shape, generator=self.generator)
+                    log_std = model.log_std
+                    raw = torch.addcmul(mean, log_std.exp(), noise)
+                # log N(raw; mean, std) with noise = (raw - mean) / std
                 log_prob = float((-0.5 * noise * noise - log_std).sum()) - HALF_LOG_2PI * len(
                     noise)
-                action = (self.model.to_box(raw) if self.model.squashed
+                action = (model.to_box(raw) if model.squashed
                           else torch.clamp(raw, self._low_t, self._high_t))
             return Act(action.numpy().astype(np.float32), raw.numpy().astype(np.float32),
                        log_prob, value)
@@ -146,9 +159,23 @@ class PPOLearner:
                        for ai, bi, xi in zip(a, b, raw.tolist(), strict=True))
         return Act(self._low + raw * self._width, raw, log_prob, value)
 
+    def _sde_matrix(self, stream: int) -> torch.Tensor:
+        """gSDE: `stream`'s noise matrix for its next sample, drawn anew when it is due."""
+        if self._sde_noise[stream] is None or self._sde_age[stream] >= self.config.sde_sample_freq:
+            with torch.no_grad():
+                sigma = self.model.log_std.exp()
+                self._sde_noise[stream] = sigma * torch.randn(sigma.shape,
+                                                              generator=self.generator)
+            self._sde_age[stream] = 0
+        self._sde_age[stream] += 1
+        return self._sde_noise[stream]
+
     def _eval_action(self, mean: torch.Tensor, expected: bool | None,
-                     model: ActorCritic) -> torch.Tensor:
-        """The deterministic action for the mean over raw actions (see PPOConfig)."""
+                     model: ActorCritic, hidden: torch.Tensor | None = None) -> torch.Tensor:
+        """The deterministic action for the mean over raw actions (see PPOConfig).
+
+        `hidden` is the policy body's last layer for the state (gSDE's spread needs it).
+        """
         if model.beta:
             return model.from_unit(mean)  # E[a] exactly: 'expected' and 'mean' agree
         if model.squashed:
@@ -156,8 +183,8 @@ class PPOLearner:
         if expected is None:
             expected = self.config.eval_expected_action
         if expected:
-            return expected_clipped_action(mean, model.log_std.exp(), self._low_t,
-                                           self._high_t)
+            std = model.sde_std(hidden)[0] if model.sde else model.log_std.exp()
+            return expected_clipped_action(mean, std, self._low_t, self._high_t)
         return torch.clamp(mean, self._low_t, self._high_t)
 
     def snapshot(self) -> ActorCritic:
@@ -258,6 +285,8 @@ class PPOLearner:
             group['lr'] = lr
         metrics = ppo_update(self.model, self.optimizer, rollout, self.config, self.generator)
         self.n_updates += 1
+        # gSDE: a new sigma, so new matrices at the next samples (SB3 draws at each rollout)
+        self._sde_noise, self._sde_age = [None] * self.streams, [0] * self.streams
         if self.eval_model is not None:
             self._average()
         with torch.no_grad():
@@ -311,6 +340,9 @@ class PPOLearner:
             state['eval_model'] = self.eval_model.state_dict()
         if rollouts:
             state['rollouts'] = [buf.state_dict() for buf in self.buffers]
+            if self.config.sde:
+                state['sde_noise'] = {'matrices': list(self._sde_noise),
+                                      'age': list(self._sde_age)}
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -329,6 +361,8 @@ class PPOLearner:
         mine = config_to_dict(self.config)
         wrong = {k: (saved.get(k), mine[k]) for k in _MATCH_FIELDS
                  if tuple_if_list(saved.get(k)) != tuple_if_list(mine[k])}
+        if (saved.get('sde_sample_freq', 0) > 0) != self.config.sde:  # log_std's shape
+            wrong['sde_sample_freq'] = (saved.get('sde_sample_freq', 0), mine['sde_sample_freq'])
         if (saved.get('action_distribution') == mine['action_distribution'] == 'linear'
                 and len(saved['action_low']) == len(mine['action_low'])):
             # The linear mean is in action units and unbounded: the box only clips what the
@@ -355,6 +389,12 @@ class PPOLearner:
                               for buf, part in zip(self.buffers, saved, strict=True)])):
             for buf in self.buffers:
                 buf.clear()
+        # gSDE: the matrices in use go on (a checkpoint with rollouts holds them); else new
+        noise = state.get('sde_noise')
+        if noise is not None and len(noise['matrices']) == self.streams:
+            self._sde_noise, self._sde_age = list(noise['matrices']), list(noise['age'])
+        else:
+            self._sde_noise, self._sde_age = [None] * self.streams, [0] * self.streams
 
     def save(self, path: str | os.PathLike, extra: dict | None = None,
              rollouts: bool = False):

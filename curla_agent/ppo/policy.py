@@ -12,6 +12,9 @@ from curla_agent.ppo.config import ActionDistribution, PPOConfig, WeightInit
 
 HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 HALF_LOG_2PI_E = 0.5 * math.log(2.0 * math.pi * math.e)
+SDE_VAR_EPS = 1e-6
+"""Added to gSDE's variance h^2 @ sigma^2 before the square root (SB3's epsilon), so a
+state whose hidden layer is all zeros still has a density."""
 BETA_EPS = 1e-6
 """A Beta sample is clamped to [BETA_EPS, 1 - BETA_EPS] before it is stored, so its
 log-density stays finite (at x = 0 and alpha = 1 its term (alpha - 1) log x is 0 * -inf)."""
@@ -89,12 +92,18 @@ class ActorCritic(nn.Module):
     1 + softplus(h_beta), so every density is unimodal inside the box and a head near zero
     starts at alpha = beta = 1 + ln 2 (the middle of the box). There is no log_std: the
     spread depends on the state through alpha and beta (`log_std` is None).
+
+    gSDE (`sde_sample_freq` > 0, the Gaussians only): log_std is a (hidden, action_dim)
+    matrix and the std of action j in state s is sqrt(sum_i h_i(s)^2 sigma_ij^2 + eps),
+    h(s) the last hidden layer of the policy body, detached (`sde_std`); the learner
+    draws the noise matrix itself (`PPOLearner.act`).
     """
 
     def __init__(self, config: PPOConfig, generator: torch.Generator | None = None):
         super().__init__()
         self.beta = config.action_distribution is ActionDistribution.BETA
         self.squashed = config.action_distribution is ActionDistribution.SQUASHED
+        self.sde = config.sde
         self.bounded_mean = config.action_distribution is ActionDistribution.CLIPPED
         self.pi_body = _mlp(config.obs_dim, config.pi_hidden)
         head_size = 2 * config.action_dim if self.beta else config.action_dim
@@ -104,9 +113,9 @@ class ActorCritic(nn.Module):
         if self.beta:
             self.register_parameter('log_std', None)
         else:
-            self.log_std = nn.Parameter(
-                torch.full((config.action_dim,), math.log(config.initial_std))
-            )
+            shape = ((config.pi_hidden[-1], config.action_dim) if self.sde
+                     else (config.action_dim,))
+            self.log_std = nn.Parameter(torch.full(shape, math.log(config.initial_std)))
         low = torch.tensor(config.action_low, dtype=torch.float32)
         high = torch.tensor(config.action_high, dtype=torch.float32)
         # low + (t + 1) / 2 * (high - low) == center + half_range * t: one fused op.
@@ -165,8 +174,21 @@ class ActorCritic(nn.Module):
         if self.beta:
             alpha, beta = self.concentrations(obs)
             return alpha / (alpha + beta)
-        head = self.mean_head(self.pi_body(obs))
+        return self.mean_of(self.pi_body(obs))
+
+    def mean_of(self, hidden: torch.Tensor) -> torch.Tensor:
+        """The Gaussian mean from the policy body's last hidden layer `hidden`."""
+        head = self.mean_head(hidden)
         return self.to_box(head) if self.bounded_mean else head
+
+    def sde_std(self, hidden: torch.Tensor) -> torch.Tensor:
+        """The std per action under gSDE, sqrt(h^2 @ sigma^2 + eps), from the last hidden layer.
+
+        No gradient reaches the hidden layer through it (SB3's learn_features=False): the
+        spread learns through sigma alone and the hidden layer through the mean.
+        """
+        variance = (hidden.detach() ** 2) @ (2.0 * self.log_std).exp()
+        return torch.sqrt(variance + SDE_VAR_EPS)
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
         """V(s), shape (batch,)."""
@@ -176,14 +198,17 @@ class ActorCritic(nn.Module):
         """Per-action standard deviation of the policy.
 
         Gaussian: exp(log_std) over raw actions, shape (action_dim,), the same in every
-        state (`obs` is not needed). Beta: the standard deviation of the env's action
-        low + x * (high - low) in each state of `obs`, shape (batch, action_dim).
+        state (`obs` is not needed). gSDE: `sde_std` in each state of `obs`. Beta: the
+        standard deviation of the env's action low + x * (high - low) in each state of
+        `obs`. The state-dependent ones have shape (batch, action_dim).
         """
-        if not self.beta:
+        if not (self.beta or self.sde):
             return self.log_std.exp()
         if obs is None:
-            raise CurlaAgentError('the Beta policy has no log_std: its std depends on the '
-                                  'state, so std() needs the observations')
+            raise CurlaAgentError("this policy's std depends on the state (Beta or gSDE), "
+                                  'so std() needs the observations')
+        if self.sde:
+            return self.sde_std(self.pi_body(obs))
         return self.distribution(obs).stddev * self.action_width
 
     def distribution(self, obs: torch.Tensor) -> torch.distributions.Distribution:
@@ -193,5 +218,8 @@ class ActorCritic(nn.Module):
         """
         if self.beta:
             return torch.distributions.Beta(*self.concentrations(obs))
+        if self.sde:
+            hidden = self.pi_body(obs)
+            return torch.distributions.Normal(self.mean_of(hidden), self.sde_std(hidden))
         mean = self.mean(obs)
         return torch.distributions.Normal(mean, self.std().expand_as(mean))
