@@ -154,6 +154,37 @@ def test_mode_parameter_and_services(graph, tmp_path):
 
 
 @pytest.mark.node
+def test_a_save_asked_before_the_episodes_last_step_waits_for_it(graph, tmp_path):
+    # The trainer asks for a checkpoint at an episode's end; the done step's latent, status
+    # and reward can reach the agent after that request. The save must wait for them, so
+    # that the checkpoint keeps the rollout (a resume then trains on as the run would).
+    from curla_agent.ppo.checkpoint import load_checkpoint
+
+    agent, peer, ros, pubs, got = graph
+    send(pubs, 10, 0, reward=0.0)
+    assert ros.spin_until(lambda: len(got['control']) == 1)
+    client = peer.create_client(Trigger, topics.AGENT_SAVE)
+    assert ros.spin_until(client.service_is_ready)
+    future = client.call_async(Trigger.Request())
+    ros.spin_for(0.3)
+    assert not future.done()  # waiting for step 1, the transition of step 0's action
+    send(pubs, 20, 1, reward=-10.0, done=1.0)
+    assert ros.spin_until(future.done)
+    assert future.result().success, future.result().message
+    state = load_checkpoint(tmp_path / 'agent.pt')
+    assert 'rollouts' in state and state['rollouts'][0]['dones'][:1].tolist() == [True]
+    # with no step coming, it saves after reward_timeout_s, without the rollout
+    assert agent.set_parameters([Parameter('reward_timeout_s', value=0.3)])[0].successful
+    send(pubs, 30, 0, reward=0.0)
+    assert ros.spin_until(lambda: len(got['control']) == 2)
+    future = client.call_async(Trigger.Request())
+    assert ros.spin_until(future.done, timeout=3.0)
+    assert future.result().success
+    assert 'rollouts' not in load_checkpoint(tmp_path / 'agent.pt')
+    assert agent._rest_waiters == []
+
+
+@pytest.mark.node
 def test_missing_reward_times_out_and_acts(graph):
     agent, _peer, ros, pubs, got = graph
     assert agent.set_parameters([Parameter('reward_timeout_s', value=0.3)])[0].successful

@@ -20,8 +20,10 @@ from pathlib import Path
 
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.task import Future
 from sensor_msgs.msg import Image, JointState
 from std_srvs.srv import Trigger
 
@@ -161,7 +163,12 @@ class AgentNode(Node):
                 lean_subscription(self, msg_type, topics.scoped(name, io.namespace),
                                   functools.partial(handler, k))
         self._idle = parse_workers(p.idle_workers)
-        self.create_service(Trigger, topics.AGENT_SAVE, self._on_save)
+        self._rest_waiters: list[Future] = []
+        """Saves waiting for worker 0's last transition to get its reward (`_on_save`)."""
+        # Its own group: a save awaiting the last step must not block the node's other
+        # callbacks (the default group lets one run at a time, an awaiting one included).
+        self.create_service(Trigger, topics.AGENT_SAVE, self._on_save,
+                            callback_group=MutuallyExclusiveCallbackGroup())
         self.create_service(Trigger, topics.AGENT_LOAD, self._on_load)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         # Steady clock: with use_sim_time a stalled loop also stalls sim time.
@@ -268,6 +275,10 @@ class AgentNode(Node):
         elif not done:
             io.held_stamp = stamp  # held for the update: its control comes with `released`
         self._publish(outcome, stamp)
+        if self._rest_waiters and self.agent.workers[0].pending is None:
+            for future in self._rest_waiters:
+                future.set_result(True)
+            self._rest_waiters = []
 
     def _publish(self, outcome, stamp=None) -> None:
         """Send the controls an update released, and report its metrics."""
@@ -297,14 +308,41 @@ class AgentNode(Node):
         directory = self._param('checkpoint_dir')
         return Path(directory) / CHECKPOINT_NAME if directory else None
 
-    def _on_save(self, request, response):
+    async def _on_save(self, request, response):
         path = self._checkpoint_path()
         if path is None:
             response.success, response.message = False, 'set the checkpoint_dir parameter'
-        else:
-            self.agent.save(path)
-            response.success, response.message = True, f'saved {path}'
+            return response
+        if len(self.workers) == 1 and self.agent.workers[0].pending is not None:
+            # The trainer asks at an episode's end, and that episode's last step (its
+            # latent, status and done reward) may reach this node after the request: wait
+            # for it, at most reward_timeout_s, so that the checkpoint can keep the rollout
+            # (OnlineAgent.save) and a resume trains on as the run would have. The
+            # executor serves everything else meanwhile. Several workers' checkpoints
+            # never keep rollouts: no wait.
+            await self._at_rest(self._param('reward_timeout_s'))
+        self.agent.save(path)
+        response.success, response.message = True, f'saved {path}'
         return response
+
+    async def _at_rest(self, timeout_s: float) -> None:
+        """Until worker 0's pending transition has its reward, or `timeout_s` passed."""
+        future = Future()
+        self._rest_waiters.append(future)
+
+        def give_up():
+            if not future.done():
+                self._rest_waiters.remove(future)
+                future.set_result(False)
+
+        timer = self.create_timer(timeout_s, give_up, clock=self._steady)
+        try:
+            if not await future:
+                self.get_logger().warning(
+                    f'save: the last step did not come within {timeout_s} s; saving without '
+                    'the unfinished rollout')
+        finally:
+            self.destroy_timer(timer)
 
     def _on_load(self, request, response):
         response.success, response.message = self._load()
