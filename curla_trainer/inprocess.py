@@ -299,9 +299,14 @@ class BestEval:
         data = json.loads(path.read_text())
         return cls(path, float(data['laps']), float(data['avg_speed_kmh']))
 
+    LAPS_RESOLUTION = 0.01
+    """Laps closer than this (about 15 m of the training lap) count as as many: a 3-lap
+    finish ends at the first state past the cap, so 3-lap episodes differ by up to a step's
+    distance (3.0006 against 3.0000 laps), and the faster of them is the better."""
+
     def improves(self, record) -> bool:
-        """More laps, or as many (within 1e-6) at a higher average speed."""
-        if abs(record.laps - self.laps) <= 1e-6:
+        """More laps (by `LAPS_RESOLUTION` or more), or as many at a higher average speed."""
+        if abs(record.laps - self.laps) < self.LAPS_RESOLUTION:
             return record.avg_speed_kmh > self.speed
         return record.laps > self.laps
 

@@ -766,3 +766,22 @@ def test_a_run_stopped_and_resumed_is_the_uninterrupted_run_bit_for_bit(tmp_path
     assert (cut / STATE_FILE).read_text() == (whole / STATE_FILE).read_text()
     for name in ('agent.pt', 'best.pt'):
         assert same_checkpoint(cut / 'checkpoints' / name, whole / 'checkpoints' / name), name
+
+
+@pytest.mark.unit
+def test_best_eval_prefers_the_faster_of_two_3_lap_finishes(tmp_path):
+    # A 3-lap finish ends at the first state past the cap, so laps differ by a step's
+    # distance: 3.0006 laps at 55 km/h must not beat 3.0000 at 60.
+    from types import SimpleNamespace
+
+    from curla_trainer.inprocess import BestEval
+
+    def record(laps, kmh):
+        return SimpleNamespace(laps=laps, avg_speed_kmh=kmh)
+
+    best = BestEval(tmp_path / 'best.json')
+    best.laps, best.speed = 3.0, 60.4
+    assert not best.improves(record(3.0006, 55.2))
+    assert best.improves(record(2.9999, 61.0))
+    best.laps, best.speed = 1.28, 55.0
+    assert best.improves(record(1.30, 40.0)) and not best.improves(record(1.285, 50.0))
