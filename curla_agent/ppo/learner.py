@@ -88,10 +88,11 @@ class PPOLearner:
         self._high_t = torch.tensor(self.config.action_high, dtype=torch.float32)
         self._low = self._low_t.numpy()
         self._width = (self._high_t - self._low_t).numpy()
-        self._sde_noise: list[torch.Tensor | None] = [None] * int(streams)
+        self._sde_noise: list[torch.Tensor | None] = []
         """gSDE: each stream's noise matrix theta (None: draw one at its next sample)."""
-        self._sde_age = [0] * int(streams)
+        self._sde_age: list[int] = []
         """gSDE: samples each stream has taken with its matrix."""
+        self._new_sde_draws()
 
     # -- acting ---------------------------------------------------------------------------
 
@@ -158,6 +159,10 @@ class PPOLearner:
                        + math.lgamma(ai + bi) - math.lgamma(ai) - math.lgamma(bi)
                        for ai, bi, xi in zip(a, b, raw.tolist(), strict=True))
         return Act(self._low + raw * self._width, raw, log_prob, value)
+
+    def _new_sde_draws(self) -> None:
+        """gSDE: every stream draws a new matrix at its next sample."""
+        self._sde_noise, self._sde_age = [None] * self.streams, [0] * self.streams
 
     def _sde_matrix(self, stream: int) -> torch.Tensor:
         """gSDE: `stream`'s noise matrix for its next sample, drawn anew when it is due."""
@@ -285,8 +290,7 @@ class PPOLearner:
             group['lr'] = lr
         metrics = ppo_update(self.model, self.optimizer, rollout, self.config, self.generator)
         self.n_updates += 1
-        # gSDE: a new sigma, so new matrices at the next samples (SB3 draws at each rollout)
-        self._sde_noise, self._sde_age = [None] * self.streams, [0] * self.streams
+        self._new_sde_draws()  # gSDE: a new sigma (SB3 draws at each rollout)
         if self.eval_model is not None:
             self._average()
         with torch.no_grad():
@@ -394,7 +398,7 @@ class PPOLearner:
         if noise is not None and len(noise['matrices']) == self.streams:
             self._sde_noise, self._sde_age = list(noise['matrices']), list(noise['age'])
         else:
-            self._sde_noise, self._sde_age = [None] * self.streams, [0] * self.streams
+            self._new_sde_draws()
 
     def save(self, path: str | os.PathLike, extra: dict | None = None,
              rollouts: bool = False):
