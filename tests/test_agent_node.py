@@ -181,7 +181,7 @@ def test_a_save_asked_before_the_episodes_last_step_waits_for_it(graph, tmp_path
     assert ros.spin_until(future.done, timeout=3.0)
     assert future.result().success
     assert 'rollouts' not in load_checkpoint(tmp_path / 'agent.pt')
-    assert agent._rest_waiters == []
+    assert agent._rest is None
 
 
 @pytest.mark.node

@@ -163,8 +163,9 @@ class AgentNode(Node):
                 lean_subscription(self, msg_type, topics.scoped(name, io.namespace),
                                   functools.partial(handler, k))
         self._idle = parse_workers(p.idle_workers)
-        self._rest_waiters: list[Future] = []
-        """Saves waiting for worker 0's last transition to get its reward (`_on_save`)."""
+        self._rest: Future | None = None
+        """The save waiting for worker 0's last transition to get its reward (`_on_save`;
+        its callback group runs one save at a time)."""
         # Its own group: a save awaiting the last step must not block the node's other
         # callbacks (the default group lets one run at a time, an awaiting one included).
         self.create_service(Trigger, topics.AGENT_SAVE, self._on_save,
@@ -275,10 +276,9 @@ class AgentNode(Node):
         elif not done:
             io.held_stamp = stamp  # held for the update: its control comes with `released`
         self._publish(outcome, stamp)
-        if self._rest_waiters and self.agent.workers[0].pending is None:
-            for future in self._rest_waiters:
-                future.set_result(True)
-            self._rest_waiters = []
+        if self._rest is not None and self.agent.workers[0].pending is None:
+            self._rest.set_result(True)
+            self._rest = None
 
     def _publish(self, outcome, stamp=None) -> None:
         """Send the controls an update released, and report its metrics."""
@@ -327,12 +327,11 @@ class AgentNode(Node):
 
     async def _at_rest(self, timeout_s: float) -> None:
         """Until worker 0's pending transition has its reward, or `timeout_s` passed."""
-        future = Future()
-        self._rest_waiters.append(future)
+        future = self._rest = Future()
 
         def give_up():
             if not future.done():
-                self._rest_waiters.remove(future)
+                self._rest = None
                 future.set_result(False)
 
         timer = self.create_timer(timeout_s, give_up, clock=self._steady)
