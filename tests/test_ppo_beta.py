@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from test_ppo_update import fill  # one rollout filler for the PPO tests
+from test_ppo_update import fill, train_throttle_bandit  # the PPO tests' fillers
 
 from curla_agent.errors import CheckpointError, CurlaAgentError
 from curla_agent.ppo import PPOConfig, PPOLearner, ppo_loss
@@ -270,11 +270,6 @@ def test_beta_policy_learns_a_one_step_bandit():
                               batch_size=16, epochs=4, lr=3e-3)
     learner = PPOLearner(cfg)
     assert learner.act(OBS, True).action[1] == pytest.approx(0.5, abs=0.05)
-    for _ in range(12):
-        for _ in range(cfg.horizon):
-            act = learner.act(OBS)
-            reward = -10.0 * (float(act.action[1]) - 0.85) ** 2
-            learner.add(OBS, act.raw_action, act.log_prob, act.value, reward, done=True)
-        learner.update()
+    train_throttle_bandit(learner, OBS, target=0.85, updates=12)
     throttle = float(learner.act(OBS, True).action[1])
     assert 0.75 < throttle < 0.95

@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-from test_ppo_update import fill  # one rollout filler for the PPO tests
+from test_ppo_update import fill, train_throttle_bandit  # the PPO tests' fillers
 
 from curla_agent.errors import CheckpointError, ConfigError
 from curla_agent.ppo import PPOConfig, PPOLearner
@@ -163,12 +163,7 @@ def test_a_gsde_policy_learns_a_one_step_bandit():
     obs = OBS[0]
     assert learner.act(obs, True).action[1] < 0.4
     sigma0 = learner.model.log_std.detach().exp()[:, 1].clone()
-    for _ in range(6):
-        for _ in range(cfg.horizon):
-            act = learner.act(obs)
-            reward = -10.0 * (float(act.action[1]) - 0.7) ** 2
-            learner.add(obs, act.raw_action, act.log_prob, act.value, reward, done=True)
-        learner.update()
+    train_throttle_bandit(learner, obs, target=0.7, updates=6)
     assert float(learner.act(obs, True).action[1]) > 0.6
     sigma = learner.model.log_std.detach().exp()[:, 1]
     assert float(sigma.norm()) < 0.95 * float(sigma0.norm())

@@ -34,6 +34,16 @@ def fill(learner, seed=1, n=None):
     return rng.standard_normal(learner.config.obs_dim).astype(np.float32)
 
 
+def train_throttle_bandit(learner, obs, target, updates):
+    """`updates` rollouts of one-step episodes in state `obs`, reward -10 (throttle - target)^2."""
+    for _ in range(updates):
+        for _ in range(learner.config.horizon):
+            act = learner.act(obs)
+            reward = -10.0 * (float(act.action[1]) - target) ** 2
+            learner.add(obs, act.raw_action, act.log_prob, act.value, reward, done=True)
+        learner.update()
+
+
 @pytest.mark.unit
 def test_clipped_surrogate_hand_cases():
     ratio = torch.tensor([1.5, 0.5, 1.0, 1.1, 0.5, 1.5], requires_grad=True)
