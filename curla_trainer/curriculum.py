@@ -168,6 +168,10 @@ class CurriculumConfig:
     """Evaluation episodes per round (paper: one, implied)."""
     traffic: int = 20
     """Traffic cars in a traffic stage (not in the paper; our sim's default scene)."""
+    traffic_share: float = 1.0
+    """Share of a traffic stage's training episodes that have traffic, spread evenly by
+    training episode number; the others drive the empty road with the stage's reward
+    (1 = all, the paper; evaluations always have the stage's traffic)."""
     switch_mode: SwitchMode = SwitchMode.FIXED
     """Fixed switch (paper) or performance-gated switch (beyond the paper)."""
     gate_laps: float = 0.5
@@ -211,6 +215,9 @@ class CurriculumConfig:
             value = getattr(self, name)
             if int(value) != value or value < 1:
                 raise ConfigError(f'CurriculumConfig.{name} must be an integer >= 1, got {value}')
+        if not (math.isfinite(self.traffic_share) and 0.0 <= self.traffic_share <= 1.0):
+            raise ConfigError('CurriculumConfig.traffic_share must be in [0, 1], got '
+                              f'{self.traffic_share}')
         if not (math.isfinite(self.gate_laps) and self.gate_laps >= 0.0):
             raise ConfigError(f'CurriculumConfig.gate_laps must be >= 0, got {self.gate_laps}')
         spacing = self.checkpoint_spacing_m
@@ -611,13 +618,27 @@ class Curriculum:
             stage=stage,
             reward=agent.reward,
             penalty=agent.penalty(stage),
-            traffic=self.config.traffic if agent.traffic(stage) else 0,
+            traffic=self._traffic(stage, is_eval, state.train_started),
             seed=seed,
             start_s=self.starts.start_for(is_eval),
             start_policy=StartPolicy.LAP_START if is_eval else self.config.start_policy,
             eval_action=eval_action,
             worker=int(worker),
         )
+
+    def _traffic(self, stage: int, evaluation: bool, train_index: int) -> int:
+        """Cars of an episode: the stage's, but for `traffic_share`.
+
+        With a share below 1, training episode k has them iff floor((k + 1) * share) >
+        floor(k * share) (share 0.5: every odd one).
+        """
+        if not self.agent.traffic(stage):
+            return 0
+        share = self.config.traffic_share
+        if evaluation or share >= 1.0:
+            return self.config.traffic
+        has = math.floor((train_index + 1) * share) > math.floor(train_index * share)
+        return self.config.traffic if has else 0
 
     def begin(self, plan: EpisodePlan) -> None:
         """Start `plan` on its worker (call before feeding its steps); fixes its number.

@@ -306,7 +306,7 @@ def resolve(base: dict, preset: str | None, overrides: dict, run_dir: Path,
     if ppo:
         apply_ppo(params, ppo)
     set_bag(params, bag_dir)
-    for name in ('laps', 'switch_fraction'):
+    for name in ('laps', 'switch_fraction', 'traffic_share'):
         trainer[name] = float(trainer.get(name, TRAINER_PARAMS[name]))
     node_params(params, 'curla_sim')['track'] = trainer['track']
     agent = node_params(params, 'curla_agent')

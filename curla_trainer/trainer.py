@@ -105,6 +105,8 @@ class TrainerParams:
     """Evaluation episodes per round."""
     traffic: int = _CUR.traffic
     """Traffic cars in a traffic stage."""
+    traffic_share: float = _CUR.traffic_share
+    """Share of a traffic stage's training episodes with traffic (1 = all, the paper)."""
     seed: int = _CUR.base_seed
     """Seed of training episode 0 (CurriculumConfig.base_seed)."""
     switch_mode: SwitchMode = _CUR.switch_mode
@@ -167,6 +169,7 @@ def trainer_config(p: dict, switches_eval_action: bool = False) -> TrainerConfig
     curriculum = CurriculumConfig(
         train_episodes=t.train_episodes, switch_episode=t.switch_episode,
         eval_every=t.eval_every, eval_episodes=t.eval_episodes, traffic=t.traffic,
+        traffic_share=float(t.traffic_share),
         base_seed=t.seed, switch_mode=t.switch_mode, start_policy=t.start_policy,
         gate_laps=t.gate_laps, total_steps=t.total_steps, switch_step=t.switch_step,
         switch_fraction=float(t.switch_fraction), eval_every_steps=t.eval_every_steps,

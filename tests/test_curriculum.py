@@ -82,6 +82,37 @@ def test_eval_runs_in_the_current_stage():
         (1, 0, False), (2, 20, True), (2, 20, True)]
 
 
+@pytest.mark.parametrize(('share', 'stage2_traffic'), [
+    (1.0, [20] * 6),
+    (0.5, [0, 20, 0, 20, 0, 20]),   # training episodes 6..11: k odd has cars
+    (1 / 3, [0, 0, 20, 0, 0, 20]),  # k = 8 and 11: floor((k+1)/3) steps up
+    (0.0, [0] * 6),
+])
+def test_traffic_share_spreads_stage2_traffic(share, stage2_traffic):
+    cfg = CurriculumConfig(train_episodes=12, switch_episode=6, eval_every=4, traffic=20,
+                           base_seed=100, traffic_share=share)
+    plans = run_all(Curriculum.from_name('curla', cfg))
+    train = [p for p in plans if not p.evaluation]
+    assert [p.traffic for p in train[:6]] == [0] * 6  # stage 1 stays empty
+    assert [p.traffic for p in train[6:]] == stage2_traffic
+    assert all(p.penalty for p in train[6:])  # the stage's reward, cars or not
+    # Evaluations keep the stage's traffic whatever the share.
+    assert [p.traffic for p in plans if p.evaluation] == [0, 20, 20]
+
+
+def test_traffic_share_applies_from_episode_one_for_onefold():
+    cfg = CurriculumConfig(train_episodes=4, switch_episode=2, eval_every=0, traffic=5,
+                           traffic_share=0.5)
+    plans = run_all(Curriculum.from_name('onefold', cfg))
+    assert [p.traffic for p in plans] == [0, 5, 0, 5]
+
+
+@pytest.mark.parametrize('share', [-0.1, 1.5, float('nan')])
+def test_traffic_share_outside_unit_interval_is_refused(share):
+    with pytest.raises(ConfigError, match='traffic_share must be in'):
+        CurriculumConfig(traffic_share=share)
+
+
 def test_no_eval_when_eval_every_is_zero():
     cfg = CurriculumConfig(train_episodes=3, switch_episode=2, eval_every=0)
     assert [p.evaluation for p in run_all(Curriculum.from_name('sca', cfg))] == [False] * 3
@@ -236,3 +267,10 @@ def test_pure_loop_end_to_end(tmp_path):
     assert rows[0].avg_speed_kmh == pytest.approx(36.0)
     # Episode 0 reached 360 m -> checkpoint 350 m -> start 350 % 120 = 110 m.
     assert [r.start_s for r in rows] == [0.0, pytest.approx(110.0), 0.0]
+
+
+def test_traffic_share_is_a_trainer_parameter():
+    from curla_trainer.trainer import TRAINER_PARAMS, trainer_config
+
+    assert TRAINER_PARAMS['traffic_share'] == 1.0
+    assert trainer_config({'traffic_share': 0.25}).curriculum.traffic_share == 0.25

@@ -42,6 +42,7 @@ curla_trainer:
     eval_every_steps: 0     # > 0: evaluate every this many training steps, not episodes
     laps: 3.0               # laps that end an episode (paper: 3)
     traffic: 20             # cars in the traffic stage
+    traffic_share: 1.0      # share of its training episodes with them (the rest: empty road)
     seed: 0
     switch_mode: fixed      # fixed | gated (beyond the paper)
     start_policy: checkpoint  # checkpoint (reference: last 50 m reached) | lap_start
