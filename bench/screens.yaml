@@ -128,3 +128,20 @@ sb3clip_ema_sde:
   # spread can differ from straight to curve.
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 max_grad_norm: 0.5, eval_ema: 0.99, sde_sample_freq: 4, initial_std: 0.05}
+sb3clip_ema_traffic_mix:
+  # sb3clip_ema_traffic with half of stage 2's training episodes on the empty road
+  # (`traffic_share: 0.5`, every other one): `--continue-from sb3clip_ema --total-steps
+  # 250000`. Three stage-2 arms trained among cars only lost stage 1's lane-keeping within
+  # 30-60k steps (evaluations at 0.26-0.46 laps, off the lane at the 60 m curve and the
+  # right curve after it, on the empty lap too); empty episodes keep the curves at speed in
+  # every other rollout.
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5, eval_ema: 0.99}
+  curla_trainer: {end_on_collision: true, traffic_share: 0.5}
+sb3clip_ema_stack2:
+  # sb3clip_ema with the last 2 observations as the policy input (`obs_stack: 2`, rl-zoo's
+  # CarRacing setting): the stack of 4 held its evaluations in 1 of 3 seeds (the only seed
+  # of any arm to meet the stability goal) but learned the 60 m curve 30-60k steps later
+  # than the single observation; half the input may keep the first and lose the second.
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2}
