@@ -145,3 +145,15 @@ sb3clip_ema_stack2:
   # than the single observation; half the input may keep the first and lose the second.
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2}
+sb3clip_ema_traffic_calm:
+  # Stage 2 with every lever at once against the lost lane-keeping: sb3clip_ema's stage-1
+  # policies (`--continue-from sb3clip_ema --total-steps 250000`), a brake (as
+  # sb3clip_ema_traffic_brake: the traffic goal's 0.2 collisions/km is below what a
+  # follower without one reaches, bench/traffic_bound.py), half the episodes on the empty
+  # road (as sb3clip_ema_traffic_mix, which lost it all the same from about 210k) and a
+  # 5x smaller learning rate (2e-5) from the switch, so 100k steps of traffic move the
+  # weights about as far as 20k did. If it holds the lap, the levers get taken apart.
+  curla_sim: {use_brake: true}
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5, eval_ema: 0.99, action_low: [-1.0, -0.25], lr: 2.0e-5}
+  curla_trainer: {end_on_collision: true, traffic_share: 0.5}
