@@ -157,3 +157,11 @@ sb3clip_ema_traffic_calm:
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 max_grad_norm: 0.5, eval_ema: 0.99, action_low: [-1.0, -0.25], lr: 2.0e-5}
   curla_trainer: {end_on_collision: true, traffic_share: 0.5}
+sb3clip_ema_traffic_lowlr:
+  # sb3clip_ema_traffic_calm's smaller learning rate alone (2e-5 from the switch; no brake,
+  # every stage-2 episode in traffic): `--continue-from sb3clip_ema --total-steps 250000`.
+  # calm held the lap through stage 2 where the mix alone (sb3clip_ema_traffic_mix) and
+  # the brake alone (sb3clip_ema_traffic_brake) lost it: is it the step size?
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5, eval_ema: 0.99, lr: 2.0e-5}
+  curla_trainer: {end_on_collision: true}
