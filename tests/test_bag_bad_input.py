@@ -138,3 +138,45 @@ def test_non_bag_paths_are_errors(tmp_path):
         '  topics_with_message_count: []\n')
     with pytest.raises(BagError, match="storage 'sqlite3' is not supported"):
         BagReader(tmp_path / 'sqlite')
+
+
+@pytest.mark.unit
+def test_a_writer_puts_the_header_on_disk_before_any_flush(tmp_path):
+    path = tmp_path / 'fresh'
+    writer = BagWriter(path, flush_every_s=0)   # chunks reach the disk only at close
+    writer.add_topic(topics.STATUS, 'sensor_msgs/msg/JointState')
+    writer.write(topics.STATUS, joint_state(1, {'step': 0}), 1, 1)
+    # What a SIGKILL now would leave: the bytes on disk, read through another handle.
+    data = (path / 'fresh_0.mcap').read_bytes()
+    writer.close()
+    assert data.startswith(b'\x89MCAP0\r\n') and len(data) > 8
+    killed = tmp_path / 'killed'
+    killed.mkdir()
+    (killed / 'killed_0.mcap').write_bytes(data)
+    reader = BagReader(killed)
+    with pytest.warns(BagTruncatedWarning, match='before its summary'):
+        assert list(reader.messages()) == []
+    assert len(list(BagReader(path).messages())) == 1
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('head', [b'', b'\x89MC'])
+def test_a_file_killed_before_its_magic_is_read_as_empty_with_a_warning(bag, tmp_path,
+                                                                        head):
+    path, ends = bag
+    both = tmp_path / 'two'
+    both.mkdir()
+    (both / 'two_0.mcap').write_bytes(head)    # the recorder killed at once
+    shutil.copy(path / 'run_0.mcap', both / 'two_1.mcap')   # its restart's file
+    with pytest.warns(BagTruncatedWarning, match='less than an MCAP header'):
+        reader = BagReader(both)
+    assert len(list(reader.messages())) == ends[-1][1]
+    assert len(reader.warnings) == 1 and 'two_0.mcap' in reader.warnings[0]
+    alone = tmp_path / 'alone.mcap'
+    alone.write_bytes(head)
+    with pytest.warns(BagTruncatedWarning, match='nothing read from it'):
+        reader = BagReader(alone)
+    assert list(reader.messages()) == []
+    (tmp_path / 'short.mcap').write_bytes(b'MCAP')   # short, but no MCAP prefix
+    with pytest.raises(BagError, match='not an MCAP file'):
+        BagReader(tmp_path / 'short.mcap')

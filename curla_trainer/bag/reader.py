@@ -120,10 +120,16 @@ class BagReader:
         self._check_magic()
 
     def _check_magic(self) -> None:
+        self._unwritten: set = set()
         for file in self.files:
             with open(file, 'rb') as handle:
                 head = handle.read(8)
-            if head != MCAP_MAGIC:
+            if len(head) < len(MCAP_MAGIC) and MCAP_MAGIC.startswith(head):
+                # What a writer killed before its magic reached the disk leaves: no data.
+                self._unwritten.add(file)
+                self._warn(f'{file} holds {len(head)} bytes, less than an MCAP header '
+                           '(killed before its first write?): nothing read from it')
+            elif head != MCAP_MAGIC:
                 raise BagError(f'{file} is not an MCAP file (bad magic {head[:8]!r})')
 
     @property
@@ -166,6 +172,8 @@ class BagReader:
 
     def _records(self) -> Iterator:
         for file in self.files:
+            if file in self._unwritten:
+                continue
             size = file.stat().st_size
             with open(file, 'rb') as handle:
                 handle.seek(max(0, size - 8))

@@ -132,6 +132,9 @@ class BagWriter:
         }[Compression(self.compression)]
         self._mcap = McapWriter(self._file, chunk_size=self.chunk_size, compression=compression)
         self._mcap.start(profile='ros2', library='curla-ros rosbag2 writer')
+        # The magic and header on disk now: a writer killed before its first flush (every
+        # flush_every_s) leaves a readable empty bag, not an empty file.
+        self._file.flush()
         self._schemas: dict[str, int] = {}
         self._first_ns: int | None = None
         self._last_ns: int | None = None
