@@ -19,6 +19,11 @@ tuned:
   # checkpoints drove 3 laps on righty in 2 of 3 seeds (without: 0 of 3, 2.33 and 1.29 laps)
   # and 3 laps on every other track in 3 of 3; 16 of 30 evaluations at 3 laps (without: 13).
   eval_ema: 0.99
+  # The policy's input is the episode's last 2 observations (fourteenth session, 3 seeds on
+  # one CPU): the final evaluation drove 3 laps at >= 55 km/h with no evaluation below 2
+  # laps after the first 3-lap one in 2 of 3 seeds (60.0 and 55.6 km/h); without it 0 of 3
+  # (each fell to 1.27 laps once, or drove 52 km/h). The third seed parked late (26 km/h).
+  obs_stack: 2
   # Not adopted: the learning rate annealed to 0 over the budget (`lr_anneal_steps`, screen
   # sb3clipanneal): the last checkpoint drove 3 laps in 2 of 3 seeds, the third fell back
   # to 0.26 laps after a 3-lap evaluation at 17k steps.
