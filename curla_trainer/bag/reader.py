@@ -117,10 +117,11 @@ class BagReader:
         self.path = path
         self.files = files
         self.warnings: list[str] = []
+        self._unwritten: set[Path] = set()
+        """Files too short to hold the MCAP magic: skipped by `_records`."""
         self._check_magic()
 
     def _check_magic(self) -> None:
-        self._unwritten: set = set()
         for file in self.files:
             with open(file, 'rb') as handle:
                 head = handle.read(8)
