@@ -82,6 +82,10 @@ def _register_train(subparsers) -> None:
                              'process of theirs starts here; their params file goes to '
                              'runs/NAME/worker_wK.yaml and the `curla worker` command to run '
                              'there is printed (docs/workers.md)')
+    parser.add_argument('--compose', action='store_true',
+                        help="run each worker's sim and encoder in one process and the agent "
+                             'with the trainer in another, instead of one process a node '
+                             '(fewer hops a step, faster; kept on --resume)')
     parser.add_argument('--resume', metavar='RUN_DIR', help='continue runs/NAME where it stopped')
     parser.add_argument('--params', metavar='YAML', help='params file (default: the shipped one)')
     parser.add_argument('--no-bag', action='store_true', help='do not record a bag')
@@ -146,6 +150,8 @@ def _train(args) -> int:
     if args.no_bag or args.in_process:
         bag_dir = None
     params = launch.resolve(base, preset, overrides, run_dir, bag_dir, bool(args.resume), ppo)
+    if args.compose:
+        launch.set_compose(params, True)
     if args.remote_workers is not None:  # where workers run: also on --resume
         from curla_sim.ros.topics import parse_workers
 
@@ -168,7 +174,8 @@ def _train(args) -> int:
           f'-> {run_dir}' + (f', bag {bag_dir}' if bag_dir else '')
           + (' (in-process)' if args.in_process else '')
           + (f', {trainer["workers"]} workers' if trainer.get('workers', 1) > 1 else '')
-          + (f' ({trainer["remote_workers"]} remote)' if trainer.get('remote_workers') else ''),
+          + (f' ({trainer["remote_workers"]} remote)' if trainer.get('remote_workers') else '')
+          + (', nodes composed' if trainer.get('compose') and not args.in_process else ''),
           flush=True)
     if args.in_process:
         from curla_trainer.inprocess import train
@@ -226,6 +233,9 @@ def _register_worker(subparsers) -> None:
                         help='where its params and node logs go (default curla-worker-wK)')
     parser.add_argument('--no-pin', action='store_true',
                         help='do not pin the nodes to CPUs (default: the encoder gets its own)')
+    parser.add_argument('--compose', action='store_true',
+                        help='run the sim and the encoder in one process (as curla train '
+                             '--compose does)')
     parser.set_defaults(handler=_worker)
 
 
@@ -237,7 +247,7 @@ def _worker(args) -> int:
     namespace = launch.worker_namespace_of(args.namespace)
     params = launch.load_yaml(args.params or launch.DEFAULT_PARAMS)
     out = Path(args.out or f'curla-worker-{namespace.strip("/")}')
-    return launch.run_worker(namespace, params, out, pin=not args.no_pin)
+    return launch.run_worker(namespace, params, out, pin=not args.no_pin, compose=args.compose)
 
 
 # -- curla eval / curla drive ---------------------------------------------------------
@@ -426,6 +436,9 @@ def _register_graph(subparsers) -> None:
                        help='N > 1: time the bare graph of N rollout workers (a sim and an '
                             'encoder each, no learning) against that of one, one - N - one; '
                             'workers_speedup is their ratio (default 1: graph vs in-process)')
+    bench.add_argument('--compose', action='store_true',
+                       help="time the graph as `curla train --compose` runs it (a worker's "
+                            'sim and encoder in one process, the agent and trainer in another)')
     bench.add_argument('--json', action='store_true', help='print one JSON object')
     bench.set_defaults(handler=_graph_bench)
 
@@ -445,7 +458,7 @@ def _graph_bench(args) -> int:
 
     result = bench_graph(args.steps, args.track, args.traffic, weights=args.weights,
                          pin=not args.no_pin, train=args.train, parts=args.train_parts,
-                         rounds=args.rounds, workers=args.workers)
+                         rounds=args.rounds, workers=args.workers, compose=args.compose)
     print_result(result, args.json)
     return 0
 

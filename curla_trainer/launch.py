@@ -25,6 +25,13 @@ launcher starts no process of theirs; it writes the file such a worker reads
 starts it on the other host (`worker_command`, `run_worker`), on the run's ROS domain.
 The trainer waits for them before the first episode, and one that disappears mid-run is
 lost to the run, not a dead node of the graph (docs/workers.md).
+
+Composition (`curla train --compose`, the trainer section's `compose`): fewer processes,
+the same nodes. Each worker's sim and encoder run in one process (`curla_worker`, with
+several workers `curla_worker.w1` and so on) and the agent with the trainer in another
+(`curla_learner`), each on one executor (`curla_trainer.ros.composed`); the recorder stays
+a process of its own. A dead composed process is a dead node as any other: the graph is
+started again from the last checkpoint.
 """
 
 import contextlib
@@ -65,6 +72,12 @@ section (before the recorder was a node of its own); `resolve` moves them to it.
 WORKER_NODES = ('curla_sim', 'curla_encoder')
 """The nodes every rollout worker runs one of (under its namespace with several workers)."""
 
+COMPOSED_MODULE = 'curla_trainer.ros.composed'
+"""The module of a process that holds several nodes (`compose`)."""
+COMPOSED = {'curla_worker': WORKER_NODES, 'curla_learner': ('curla_agent', 'curla_trainer')}
+"""With `compose`: the process names (labels before a worker's suffix) that hold several
+nodes, and their nodes, in the order they are created."""
+
 # Nodes that get a CPU of their own when there are enough, most critical first. Only one
 # node computes at a time in lockstep, but the others' message handling (status, reward,
 # the sim's other topics) runs while the encoder encodes; on two cores the kernel used to
@@ -85,6 +98,12 @@ def process_node(label: str) -> tuple[str, str]:
     return node, f'/{worker}' if worker else ''
 
 
+def process_nodes(label: str) -> tuple[str, ...]:
+    """The nodes a process runs: ('curla_sim',), or a composed one's ('curla_sim', ...)."""
+    name, _ = process_node(label)
+    return COMPOSED.get(name, (name,))
+
+
 def cpu_plan(names: Sequence[str], cpus: Sequence[int] | None = None) -> dict[str, set[int]]:
     """CPU affinity per process: dedicated CPUs in DEDICATED_CPU_ORDER, the rest shared.
 
@@ -97,14 +116,17 @@ def cpu_plan(names: Sequence[str], cpus: Sequence[int] | None = None) -> dict[st
     So with one worker and 2 CPUs the encoder gets one and the other three share the
     other; with 2 workers, 3 CPUs give each encoder one, 5 each sim too, 6 the agent too;
     with 2 workers and 2 CPUs no tier fits and everything shares (an empty plan, as
-    with 1 CPU).
+    with 1 CPU). A composed process (`process_nodes`) is of the tier of its first node
+    there: with one worker and 2 CPUs, curla_worker (the encoder's) gets one and
+    curla_learner shares the other with the recorder.
     """
     cpus = sorted(os.sched_getaffinity(0) if cpus is None else cpus)
     if len(cpus) < 2:
         return {}
     dedicated = []
     for node in DEDICATED_CPU_ORDER:
-        tier = [name for name in names if process_node(name)[0] == node]
+        tier = [name for name in names
+                if node in process_nodes(name) and name not in dedicated]
         if len(dedicated) + len(tier) > len(cpus) - 1:
             break
         dedicated += tier
@@ -155,29 +177,45 @@ def set_remote_workers(params: dict, remote) -> None:
     node_params(params, 'curla_trainer')['remote_workers'] = ','.join(map(str, sorted(remote)))
 
 
+def run_compose(params: dict) -> bool:
+    """Whether the run composes its nodes into fewer processes (the trainer's `compose`)."""
+    return bool(params.get('curla_trainer', {}).get('ros__parameters', {}).get('compose'))
+
+
+def set_compose(params: dict, compose: bool) -> None:
+    """Compose the run's nodes (`COMPOSED`), or not; kept in the file, so a resumed run too."""
+    node_params(params, 'curla_trainer')['compose'] = bool(compose)
+
+
 def graph_processes(params: dict) -> list[tuple[str, str]]:
     """(process label, module) of every process the launcher runs: recorder (a bag), NODES.
 
     With several workers every worker's sim and encoder, worker by worker, labelled with
     their worker (`process_label`), then the agent and the trainer; a remote worker's
-    (`run_remote_workers`) run on its host, not here.
+    (`run_remote_workers`) run on its host, not here. With `compose` each worker's pair is
+    one process and the agent and trainer another (`COMPOSED`); the trainer's is last.
     """
     from curla_sim.ros.topics import worker_namespace
 
     recorder = params.get(RECORDER[0], {}).get('ros__parameters', {})
     processes = [RECORDER] if recorder.get('bag_dir') else []
-    workers = run_workers(params)
-    if workers == 1:
-        return processes + list(NODES)
+    workers, compose = run_workers(params), run_compose(params)
     remote = check_remote_workers(run_remote_workers(params), workers)
     for k in range(workers):
         if k not in remote:
-            processes += worker_processes(worker_namespace(k, workers))
+            processes += worker_processes(worker_namespace(k, workers), compose)
+    if compose:
+        return processes + [('curla_learner', COMPOSED_MODULE)]
     return processes + [(node, module) for node, module in NODES if node not in WORKER_NODES]
 
 
-def worker_processes(namespace: str) -> list[tuple[str, str]]:
-    """(process label, module) of one worker's nodes (WORKER_NODES) under `namespace`."""
+def worker_processes(namespace: str, compose: bool = False) -> list[tuple[str, str]]:
+    """(process label, module) of one worker's nodes (WORKER_NODES) under `namespace`.
+
+    With `compose` one process, curla_worker, holds both.
+    """
+    if compose:
+        return [(process_label('curla_worker', namespace), COMPOSED_MODULE)]
     return [(process_label(node, namespace), module) for node, module in NODES
             if node in WORKER_NODES]
 
@@ -355,11 +393,16 @@ def write_params(params: dict, run_dir: Path) -> Path:
 def node_argv(module: str, node: str, params_file: Path, namespace: str = '') -> list[str]:
     """Argv of one node: this venv's python, its module, the params file, its name.
 
-    With a `namespace` (a worker's, '/w1') the node is started in it.
+    With a `namespace` (a worker's, '/w1') the node is started in it. A composed process
+    (`node` a key of COMPOSED) gets its nodes' names instead, each node keeping its own.
     """
     from curla_sim.ros.common import python_module_command
 
-    argv = python_module_command(module, params_file=params_file) + ['-r', f'__node:={node}']
+    argv = python_module_command(module, params_file=params_file)
+    if node in COMPOSED:
+        argv[3:3] = COMPOSED[node]  # before --ros-args
+    else:
+        argv += ['-r', f'__node:={node}']
     return argv + (['-r', f'__ns:={namespace}'] if namespace else [])
 
 
@@ -476,10 +519,10 @@ def graph_nodes(domain: str, wait_s: float = 1.5) -> list[str]:
     return [line.strip() for line in out.stdout.splitlines() if line.strip()]
 
 
-def node_fqn(label: str) -> str:
-    """The fully qualified node name of a process label: 'curla_sim.w1' -> '/w1/curla_sim'."""
-    node, namespace = process_node(label)
-    return f'{namespace}/{node}'
+def node_fqns(label: str) -> list[str]:
+    """The fully qualified names of a process's nodes: 'curla_sim.w1' -> ['/w1/curla_sim']."""
+    _, namespace = process_node(label)
+    return [f'{namespace}/{node}' for node in process_nodes(label)]
 
 
 def check_graph_free(domain: str, labels) -> None:
@@ -488,7 +531,8 @@ def check_graph_free(domain: str, labels) -> None:
     Fully qualified names: a remote worker already up (/w1/curla_sim) is no obstacle to the
     run's own /w0/curla_sim, but a second run, or a second worker /w1, is.
     """
-    taken = sorted(set(graph_nodes(domain)) & {node_fqn(label) for label in labels})
+    ours = {fqn for label in labels for fqn in node_fqns(label)}
+    taken = sorted(set(graph_nodes(domain)) & ours)
     if taken:
         raise ConfigError(
             f'ROS domain {domain} already has nodes named {", ".join(taken)} (another run?); '
@@ -547,14 +591,14 @@ def worker_namespace_of(text: str) -> str:
 
 
 def run_worker(namespace: str, params: dict, out_dir: Path, poll: float = 0.5,
-               pin: bool = True) -> int:
+               pin: bool = True, compose: bool = False) -> int:
     """`curla worker`: run one worker's nodes here, in the foreground, until a stop signal.
 
     The same modules, argv (`node_argv`) and labels (`process_label`) as the launcher's
     local workers, on the domain of ROS_DOMAIN_ID (required: the run's). Nothing is
     restarted: a node that dies stops the other (exit 1), so the worker leaves the run
     as one and the trainer goes on without it. SIGINT, SIGTERM, SIGHUP stop both nodes
-    and return 128 + the signal.
+    and return 128 + the signal. With `compose` both nodes run in one process.
     """
     import signal
 
@@ -582,7 +626,7 @@ def run_worker(namespace: str, params: dict, out_dir: Path, poll: float = 0.5,
                           "or set weights: '' for the shipped ones)")
     out_dir.mkdir(parents=True, exist_ok=True)
     params_file = write_params(own, out_dir)
-    processes = worker_processes(namespace)
+    processes = worker_processes(namespace, compose)
     plan = cpu_plan([label for label, _ in processes]) if pin else {}
     procs = []
     try:
@@ -749,7 +793,7 @@ def _run_once(params: dict, run_dir: Path, domain: str, poll: float, echo,
         argv = node_argv(module, node, params_file, namespace) + [
             arg for name, value in overrides.items() for arg in ('-p', f'{name}:={value}')]
         return NodeProcess(label, argv, str(logs / f'{label}.log'), env,
-                           echo=echo if label == 'curla_trainer' else None,
+                           echo=echo if 'curla_trainer' in process_nodes(label) else None,
                            cpus=plan.get(label))
 
     procs = []

@@ -161,21 +161,34 @@ def run_node(node_factory, args=None, finished=None, serves: bool = True) -> Non
     `serves=False` for a node created without parameter services and with no service of
     its own: it spins the EventsExecutor (`make_executor`).
     """
+    run_nodes([node_factory], args=args, serves=serves,
+              finished=None if finished is None else lambda nodes: finished(nodes[0]))
+
+
+def run_nodes(node_factories, args=None, finished=None, serves: bool = True) -> None:
+    """`run_node` for several nodes in one process: one context, one executor, one thread.
+
+    The nodes are created in order and destroyed in reverse order; `finished(nodes)`
+    ends the spin as in `run_node`. Several lockstep nodes in one process (`curla train
+    --compose`) hand each other their messages without waking another process.
+    """
     exit_with_launcher()
     rclpy.init(args=args)
-    node = None
+    nodes = []
     try:
-        node = node_factory()
+        for factory in node_factories:
+            nodes.append(factory())
         executor = make_executor(serves)
-        executor.add_node(node)
+        for node in nodes:
+            executor.add_node(node)
         if finished is None:
             executor.spin()
-        while finished is not None and rclpy.ok() and not finished(node):
+        while finished is not None and rclpy.ok() and not finished(nodes):
             executor.spin_once(timeout_sec=0.2)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
+        for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
 

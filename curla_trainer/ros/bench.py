@@ -8,6 +8,7 @@ of N rollout workers against the bare graph of one (`bench_workers`), every work
 """
 
 import contextlib
+import copy
 import os
 import statistics
 import tempfile
@@ -72,7 +73,8 @@ def _inprocess(steps: int, weights: str, track: str, traffic: int) -> float:
 
 def bench_graph(steps: int, track: str = DEFAULT_TRACK, traffic: int = 0, warmup: int = 50,
                 weights: str | None = None, pin: bool = True, train: bool = False,
-                parts: bool = False, rounds: int = 1, workers: int = 1) -> dict:
+                parts: bool = False, rounds: int = 1, workers: int = 1,
+                compose: bool = False) -> dict:
     """Steps/s of the graph and of the in-process loop, measured in one run.
 
     The graph's nodes get `curla train`'s CPU affinities unless `pin` is False; the
@@ -82,7 +84,8 @@ def bench_graph(steps: int, track: str = DEFAULT_TRACK, traffic: int = 0, warmup
     evaluating: no learning, nothing recorded), bare - train - bare. With `parts`, the
     training graph is built up one part at a time (TRAIN_PARTS), each timed, to say which
     part costs what. With `workers` > 1, the comparison is the bare graph of that many
-    rollout workers against the bare graph of one (`_bench_workers`).
+    rollout workers against the bare graph of one (`_bench_workers`). With `compose`,
+    every graph timed is composed as `curla train --compose` runs it (`launch.COMPOSED`).
     """
     with tempfile.TemporaryDirectory() as tmp, launch.private_domain() as (domain, _):
         # The nodes and this process's probe meet on the run's own domain.
@@ -95,10 +98,13 @@ def bench_graph(steps: int, track: str = DEFAULT_TRACK, traffic: int = 0, warmup
         trainer.update(train_episodes=10**6, eval_every=0, traffic=traffic, switch_episode=0,
                        track=track, checkpoint_every=10**6)
         launch.node_params(params, 'curla_sim')['track'] = track
+        launch.set_compose(params, compose)
         if workers > 1:
             return _bench_workers(params, tmp, steps, warmup, pin, track, traffic, workers)
-        names = [node for node, _ in (launch.RECORDER, *launch.NODES)]
-        plan = launch.cpu_plan(names) if pin else {}
+        with_bag = copy.deepcopy(params)
+        launch.set_bag(with_bag, tmp / 'bag')
+        plan = launch.cpu_plan([label for label, _ in launch.graph_processes(with_bag)]
+                               ) if pin else {}
         if train or parts:
             return _bench_train(params, tmp, steps, warmup, plan, track, traffic, parts,
                                 rounds)
@@ -109,7 +115,7 @@ def bench_graph(steps: int, track: str = DEFAULT_TRACK, traffic: int = 0, warmup
     return {
         'steps': steps, 'track': track, 'traffic': traffic,
         'graph_steps_per_s': round(graph_rate, 1), 'inprocess_steps_per_s': round(inproc, 1),
-        'ratio': round(graph_rate / inproc, 3), 'target_ratio': 0.8,
+        'ratio': round(graph_rate / inproc, 3), 'target_ratio': 0.8, 'compose': compose,
         'cpu_plan': {node: sorted(cpus) for node, cpus in plan.items()},
     }
 
@@ -268,6 +274,7 @@ def _bench_workers(params: dict, tmp: Path, steps: int, warmup: int, pin: bool, 
         'workers_steps_per_s': round(sum(rates), 1),
         'one_worker_steps_per_s': round(one, 1),
         'workers_speedup': round(workers_speedup(sum(rates), ones), 3),
+        'compose': launch.run_compose(params),
     }
     if workers in WORKERS_TARGETS:
         result['target_workers_speedup'] = WORKERS_TARGETS[workers]
@@ -304,7 +311,8 @@ def _time_rates(params: dict, tmp: Path, steps: int, warmup: int, plan: dict) ->
     # without their own, so that it never preempts the encoder either.
     own_cpus = os.sched_getaffinity(0)
     if plan:
-        os.sched_setaffinity(0, plan['curla_trainer'])
+        os.sched_setaffinity(0, next(cpus for label, cpus in plan.items()
+                                     if 'curla_trainer' in launch.process_nodes(label)))
     try:
         status = worker_status_topics(launch.run_workers(params))
         with status_probe('curla_graph_bench', status) as (executor, count):
