@@ -117,6 +117,9 @@ def _train(args) -> int:
     if args.remote_workers is not None and args.in_process:
         raise ConfigError('--remote-workers runs workers on other hosts over ROS; '
                           '--in-process has no ROS graph')
+    if args.compose and args.in_process:
+        raise ConfigError("--compose groups the graph's nodes into processes; --in-process "
+                          'has no ROS graph')
     if args.resume and args.ppo is not None:
         raise ConfigError('--resume continues a run with its own PPO settings; --ppo starts '
                           'a new run')

@@ -65,3 +65,12 @@ def test_the_cpu_plan_gives_the_worker_process_the_encoders_cpu():
     # on 4: each worker a CPU, the learner the third; the fourth stays shared
     assert launch.cpu_plan(labels, [0, 1, 2, 3]) == {
         'curla_worker.w0': {3}, 'curla_worker.w1': {2}, 'curla_learner': {1}}
+
+
+def test_curla_train_refuses_compose_without_a_graph(tmp_path, capsys):
+    from curla_trainer.cli import main
+
+    code = main(['train', '--run', 'x', '--runs-dir', str(tmp_path), '--in-process',
+                 '--compose'])
+    assert code == 1 and '--in-process has no ROS graph' in capsys.readouterr().err
+    assert not (tmp_path / 'x').exists()
