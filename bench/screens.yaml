@@ -165,3 +165,15 @@ sb3clip_ema_traffic_lowlr:
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 max_grad_norm: 0.5, eval_ema: 0.99, lr: 2.0e-5}
   curla_trainer: {end_on_collision: true}
+sb3clip_ema_stack2_traffic_long:
+  # Stage 2 from the tuned preset's stage-1 policies (`--continue-from sb3clip_ema_stack2
+  # --total-steps 450000`): 300k steps among the 20 cars, three times the earlier stage-2
+  # budgets, with the brake (the traffic goal needs one, bench/traffic_bound.py) and the
+  # smaller step that held the lap in 2 of 5 seeds (lr 2e-5). Every stage-2 arm so far
+  # ended 100k steps of traffic with 50 or so traffic episodes and nothing of traffic
+  # learned; is it the amount of traffic experience?
+  curla_sim: {use_brake: true}
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
+                max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2, action_low: [-1.0, -0.25],
+                lr: 2.0e-5}
+  curla_trainer: {end_on_collision: true}

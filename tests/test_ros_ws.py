@@ -177,3 +177,19 @@ def test_launch_file_with_workers_starts_the_graph_of_curla_train_workers(monkey
     assert written['/w1/curla_sim'] == written['curla_sim']
     assert written['curla_trainer']['ros__parameters']['workers'] == 2
     assert written['curla_agent']['ros__parameters']['workers'] == 2
+
+
+def test_launch_file_starts_a_process_a_node_even_for_a_composed_run(monkeypatch, tmp_path):
+    # A run's params.yaml from `curla train --compose` has compose: true; ros2 launch has no
+    # composed executable, so it starts the nodes one by one all the same.
+    import yaml
+
+    from curla_trainer.launch import load_yaml, set_compose
+
+    params = load_yaml(DEFAULT_PARAMS)
+    set_compose(params, True)
+    (tmp_path / 'in.yaml').write_text(yaml.safe_dump(params))
+    nodes = _launch_file(monkeypatch).worker_nodes(str(tmp_path / 'in.yaml'), 2,
+                                                   str(tmp_path / 'out'))
+    assert [n['executable'] for n in nodes] == [
+        'sim_node', 'encoder_node', 'sim_node', 'encoder_node', 'agent_node', 'trainer_node']

@@ -63,12 +63,14 @@ def worker_nodes(params_file: str, workers: int, out_dir: str) -> list[dict]:
         graph_processes,
         load_yaml,
         process_node,
+        set_compose,
         set_workers,
         write_params,
     )
 
     params = load_yaml(params_file)
     set_workers(params, workers)
+    set_compose(params, False)  # a Node action a node: `compose` is curla train's
     written = str(write_params(graph_params(params), Path(out_dir)))
     processes = graph_processes(params)
     labels = [label for label, _ in processes]
