@@ -355,7 +355,31 @@ def resolve(base: dict, preset: str | None, overrides: dict, run_dir: Path,
     if overrides.get('seed') is not None or 'seed' not in agent:
         agent['seed'] = int(trainer['seed'])
     set_workers(params, int(trainer.get('workers', 1)))
+    check_timeouts(params)
     return params
+
+
+def check_timeouts(params: dict) -> None:
+    """Refuse an agent hold that outlasts the trainer's stall watchdog (several workers).
+
+    A worker the agent holds for an update sends nothing while held, so with
+    `hold_timeout_s` >= `stall_timeout_s` a silent (dead, lost) worker's wait would end
+    the held worker's episode as stalled before the update gave up on the silent one.
+    """
+    from curla_agent.ros.agent_node import AgentNodeParams
+    from curla_trainer.ros.trainer_node import TrainerNodeParams
+
+    if run_workers(params) < 2:
+        return
+    hold = float(node_params(params, 'curla_agent').get(
+        'hold_timeout_s', AgentNodeParams.hold_timeout_s))
+    stall = float(node_params(params, 'curla_trainer').get(
+        'stall_timeout_s', TrainerNodeParams.stall_timeout_s))
+    if hold >= stall:
+        raise ConfigError(
+            f"the agent's hold_timeout_s ({hold:g} s) must be below the trainer's "
+            f'stall_timeout_s ({stall:g} s): a worker held for an update sends nothing, and '
+            'the trainer would end its episode as stalled while the agent still waits')
 
 
 def set_workers(params: dict, workers: int) -> None:

@@ -74,3 +74,19 @@ def test_curla_train_refuses_compose_without_a_graph(tmp_path, capsys):
                  '--compose'])
     assert code == 1 and '--in-process has no ROS graph' in capsys.readouterr().err
     assert not (tmp_path / 'x').exists()
+
+
+@pytest.mark.parametrize('hold, stall, refused', [(5.0, 10.0, False), (10.0, 10.0, True),
+                                                  (3.0, 2.0, True)])
+def test_a_hold_that_outlasts_the_stall_watchdog_is_refused(tmp_path, hold, stall, refused):
+    from curla_trainer.errors import ConfigError
+
+    base = launch.load_yaml(launch.DEFAULT_PARAMS)
+    base['curla_agent']['ros__parameters']['hold_timeout_s'] = hold
+    base['curla_trainer']['ros__parameters']['stall_timeout_s'] = stall
+    for workers, check in ((1, False), (2, refused)):
+        if check:
+            with pytest.raises(ConfigError, match='must be below the trainer'):
+                launch.resolve(base, None, {'workers': workers}, tmp_path, None, False)
+        else:
+            launch.resolve(base, None, {'workers': workers}, tmp_path, None, False)

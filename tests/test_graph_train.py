@@ -154,7 +154,7 @@ def test_train_with_two_workers_runs_a_sim_and_an_encoder_each_and_trains_the_bu
     assert {'curla_sim.w0.log', 'curla_sim.w1.log', 'curla_encoder.w0.log',
             'curla_encoder.w1.log', 'curla_agent.log', 'curla_trainer.log'} <= set(logs)
     assert logs['curla_agent.log'].count(']: update ') >= 2
-    # a held worker released for an idle one waited 0 s, never hold_timeout_s (10 s)
+    # a held worker released for an idle one waited 0 s, never hold_timeout_s (5 s)
     waits = re.findall(r'held workers waited ([\d.]+) s', logs['curla_agent.log'])
     assert all(float(w) < 1.0 for w in waits), waits
     assert 'WARN' not in logs['curla_trainer.log'], logs['curla_trainer.log']

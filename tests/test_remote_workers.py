@@ -175,7 +175,9 @@ def _remote_run(tmp_path, domain: int, total_steps: int, stall_s: float):
     """
     params = launch.load_yaml(launch.DEFAULT_PARAMS)
     params['curla_trainer']['ros__parameters']['stall_timeout_s'] = stall_s
-    params['curla_agent']['ros__parameters']['hold_timeout_s'] = stall_s
+    # The agent gives up on a silent worker before the trainer's watchdog would end the
+    # episode of the worker it holds (`launch.check_timeouts`).
+    params['curla_agent']['ros__parameters']['hold_timeout_s'] = stall_s / 2
     (tmp_path / 'params.yaml').write_text(yaml.safe_dump(params))
     env = {**os.environ, 'ROS_DOMAIN_ID': str(domain),
            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}

@@ -93,9 +93,11 @@ class AgentNodeParams:
     """Rollout workers to act for: 1 = today's topics; N > 1 = the loops under /w0 ... /wN-1,
     one PPO stream each. `mode` and `eval_action` then switch worker 0 (the one that
     evaluates); the others train."""
-    hold_timeout_s: float = 10.0
+    hold_timeout_s: float = 5.0
     """With several workers: how long a worker held for the update waits for a silent one
-    before the update runs without it (a dead or lost worker)."""
+    before the update runs without it (a dead or lost worker). Below the trainer's
+    `stall_timeout_s` (10 s; `curla train` refuses it otherwise): a held worker's loop is
+    silent too, and the trainer would end its episode as stalled first."""
     idle_workers: str = ''
     """With several workers: the workers that have no episode now, comma-separated (the
     trainer sets it: its budget is promised to the episodes in flight). Held workers do
