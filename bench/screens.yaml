@@ -177,3 +177,10 @@ sb3clip_ema_stack2_traffic_long:
                 max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2, action_low: [-1.0, -0.25],
                 lr: 2.0e-5}
   curla_trainer: {end_on_collision: true}
+sb3clip_ema_stack2_bound05:
+  # The tuned preset (sb3clip_ema_stack2) with a 5x larger bound penalty: 2 of its 4 seeds
+  # on the Zen 5 EPYC parked late (seed 0 from 125k steps, seed 3 at 150k: the throttle's
+  # mean at or under the box's edge, the car never starting); a larger bound_coef holds
+  # the mean inside the box harder. Run first on the seeds that parked.
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.5,
+                max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2}
