@@ -352,6 +352,23 @@ def test_a_killed_node_restarts_the_graph_from_the_checkpoint(tmp_path):
         assert compare_records(by_episode[record.episode], record) == {}, record.episode
 
 
+@pytest.mark.graph
+def test_a_killed_composed_process_restarts_the_graph_from_the_checkpoint(tmp_path):
+    # `--compose`: the learner process (the agent and the trainer) SIGKILLed after the first
+    # checkpoint is a dead node as any other: the graph starts again from the checkpoint.
+    from curla_trainer.metrics import read_records
+
+    out, run_dir = _kill_during_run(tmp_path, 'cmp', 'curla_trainer', 12, 180, '--compose',
+                                    '--total-steps', '900', '--max-episode-steps', '30',
+                                    '--no-bag')
+    assert 'restart 1 of at most 3' in out
+    restarts = json.loads((run_dir / 'restarts.json').read_text())
+    assert [r['node'] for r in restarts] == ['curla_learner']
+    records = read_records(run_dir / 'metrics.csv')
+    assert [r.episode for r in records] == list(range(len(records)))  # none lost, none twice
+    assert records[-1].total_steps == 900
+
+
 class _Payload:
     """A pickled object whose loading would run code (its class is looked up and called)."""
 
