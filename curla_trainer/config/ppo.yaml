@@ -13,7 +13,8 @@ tuned:
   # below the clip parked the car for good (every episode from 79.9k steps on). 0.5, not
   # the first 0.1 (fifteenth session, 4 seeds): with 0.1 two of four seeds parked late (the
   # throttle mean at rest -0.195, so E[clip(a)] 0.079, under the 0.09 the car needs to
-  # start); with 0.5 none did, and the final evaluation drove 3 laps at 52-58 km/h in 4 of 4.
+  # start); with 0.5 none of 6 did, and the final evaluation drove 3 laps at 52-58 km/h in
+  # 5 of 6 (the empty-lap goal in 2 of 6, as in 2 of 4 with 0.1).
   bound_coef: 0.5
   # SB3's gradient clipping: with it the last checkpoint drove 3 laps on the empty lap in
   # 3 of 3 seeds (without it, 2 of 3).
