@@ -366,11 +366,11 @@ def check_timeouts(params: dict) -> None:
     `hold_timeout_s` >= `stall_timeout_s` a silent (dead, lost) worker's wait would end
     the held worker's episode as stalled before the update gave up on the silent one.
     """
+    if run_workers(params) < 2:
+        return
     from curla_agent.ros.agent_node import AgentNodeParams
     from curla_trainer.ros.trainer_node import TrainerNodeParams
 
-    if run_workers(params) < 2:
-        return
     hold = float(node_params(params, 'curla_agent').get(
         'hold_timeout_s', AgentNodeParams.hold_timeout_s))
     stall = float(node_params(params, 'curla_trainer').get(
@@ -424,7 +424,8 @@ def node_argv(module: str, node: str, params_file: Path, namespace: str = '') ->
 
     argv = python_module_command(module, params_file=params_file)
     if node in COMPOSED:
-        argv[3:3] = COMPOSED[node]  # before --ros-args
+        at = argv.index('--ros-args')
+        argv[at:at] = COMPOSED[node]
     else:
         argv += ['-r', f'__node:={node}']
     return argv + (['-r', f'__ns:={namespace}'] if namespace else [])

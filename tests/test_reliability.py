@@ -330,20 +330,28 @@ def test_recorder_restarts_are_bounded_then_the_run_goes_on_without_a_bag(tmp_pa
                                                    'recording stopped']
 
 
+def _restarted_once(out: str, run_dir, process: str, total_steps: int) -> list:
+    """Check a run that lost `process` once: restarted from the checkpoint, its budget
+    trained, every episode once; returns its records."""
+    from curla_trainer.metrics import read_records
+
+    assert 'restart 1 of at most 3' in out
+    restarts = json.loads((run_dir / 'restarts.json').read_text())
+    assert [r['node'] for r in restarts] == [process]
+    records = read_records(run_dir / 'metrics.csv')
+    assert [r.episode for r in records] == list(range(len(records)))  # none lost, none twice
+    assert records[-1].total_steps == total_steps
+    return records
+
+
 @pytest.mark.graph
 def test_a_killed_node_restarts_the_graph_from_the_checkpoint(tmp_path):
     from curla_trainer.bag.analyze import analyze_bag, compare_records
-    from curla_trainer.metrics import read_records
 
     # checkpoint_every is 10 episodes: kill the agent after the first checkpoint
     out, run_dir = _kill_during_run(tmp_path, 'rst', 'agent_node', 12, 180,
                                     '--total-steps', '900', '--max-episode-steps', '30')
-    assert 'restart 1 of at most 3' in out
-    restarts = json.loads((run_dir / 'restarts.json').read_text())
-    assert [r['node'] for r in restarts] == ['curla_agent']
-    records = read_records(run_dir / 'metrics.csv')
-    assert [r.episode for r in records] == list(range(len(records)))  # none lost, none twice
-    assert records[-1].total_steps == 900
+    records = _restarted_once(out, run_dir, 'curla_agent', 900)
     assert len(list((tmp_path / 'bags' / 'rst').glob('*.mcap'))) == 2
     analyses, _ = analyze_bag(tmp_path / 'bags' / 'rst')
     by_episode = {a.record.episode: a.record for a in analyses if a.complete}
@@ -356,17 +364,11 @@ def test_a_killed_node_restarts_the_graph_from_the_checkpoint(tmp_path):
 def test_a_killed_composed_process_restarts_the_graph_from_the_checkpoint(tmp_path):
     # `--compose`: the learner process (the agent and the trainer) SIGKILLed after the first
     # checkpoint is a dead node as any other: the graph starts again from the checkpoint.
-    from curla_trainer.metrics import read_records
 
     out, run_dir = _kill_during_run(tmp_path, 'cmp', 'curla_trainer', 12, 180, '--compose',
                                     '--total-steps', '900', '--max-episode-steps', '30',
                                     '--no-bag')
-    assert 'restart 1 of at most 3' in out
-    restarts = json.loads((run_dir / 'restarts.json').read_text())
-    assert [r['node'] for r in restarts] == ['curla_learner']
-    records = read_records(run_dir / 'metrics.csv')
-    assert [r.episode for r in records] == list(range(len(records)))  # none lost, none twice
-    assert records[-1].total_steps == 900
+    _restarted_once(out, run_dir, 'curla_learner', 900)
 
 
 class _Payload:

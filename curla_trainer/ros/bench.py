@@ -8,7 +8,6 @@ of N rollout workers against the bare graph of one (`bench_workers`), every work
 """
 
 import contextlib
-import copy
 import os
 import statistics
 import tempfile
@@ -101,10 +100,9 @@ def bench_graph(steps: int, track: str = DEFAULT_TRACK, traffic: int = 0, warmup
         launch.set_compose(params, compose)
         if workers > 1:
             return _bench_workers(params, tmp, steps, warmup, pin, track, traffic, workers)
-        with_bag = copy.deepcopy(params)
-        launch.set_bag(with_bag, tmp / 'bag')
-        plan = launch.cpu_plan([label for label, _ in launch.graph_processes(with_bag)]
-                               ) if pin else {}
+        # The recorder counts too: the timed graphs with a bag (`--train`) run it.
+        labels = [launch.RECORDER[0]] + [label for label, _ in launch.graph_processes(params)]
+        plan = launch.cpu_plan(labels) if pin else {}
         if train or parts:
             return _bench_train(params, tmp, steps, warmup, plan, track, traffic, parts,
                                 rounds)

@@ -54,19 +54,12 @@ def main(argv: list[str] | None = None) -> None:
     classes = [getattr(importlib.import_module(module), cls)
                for module, cls in (NODE_CLASSES[name] for name in names)]
     finished = None
-    done = []
     if 'curla_trainer' in names:
-        from curla_trainer.ros.trainer_workers import Phase
+        from curla_trainer.ros.trainer_node import UntilFinished
 
-        trainer = names.index('curla_trainer')
-
-        def finished(nodes) -> bool:
-            if nodes[trainer].phase is Phase.FINISHED:
-                done.append(True)
-            return bool(done)
-
+        finished = UntilFinished(names.index('curla_trainer'))
     run_nodes(classes, args=[sys.argv[0], *ros_args], finished=finished)
-    if finished is not None and not done:
+    if finished is not None and not finished.done:
         sys.exit(1)
 
 

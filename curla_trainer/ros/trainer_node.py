@@ -73,7 +73,7 @@ from curla_sim.ros.common import (
     lean_publisher,
     lean_subscription,
     ns_from_stamp,
-    run_node,
+    run_nodes,
     seconds_problem,
 )
 from curla_sim.ros.convert import reward_msg
@@ -626,19 +626,28 @@ class TrainerNode(Node):
         return super().destroy_node()
 
 
+class UntilFinished:
+    """`finished` for `run_nodes`: true once the trainer is FINISHED, and from then on.
+
+    The trainer is the `index`-th node; `done` says afterwards whether it ever finished.
+    """
+
+    def __init__(self, index: int = 0):
+        self.index, self.done = index, False
+
+    def __call__(self, nodes) -> bool:
+        """Whether the trainer among `nodes` has finished (at this check or before)."""
+        self.done = self.done or nodes[self.index].phase is Phase.FINISHED
+        return self.done
+
+
 def main(args=None) -> None:
     """Run until the curriculum is finished (exit 0); stopped before that, exit 1."""
     import sys
 
-    done = []
-
-    def finished(node) -> bool:
-        if node.phase is Phase.FINISHED:
-            done.append(True)
-        return bool(done)
-
-    run_node(TrainerNode, args, finished=finished, serves=False)
-    if not done:
+    finished = UntilFinished()
+    run_nodes([TrainerNode], args, finished=finished, serves=False)
+    if not finished.done:
         sys.exit(1)
 
 
