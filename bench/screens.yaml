@@ -184,3 +184,23 @@ sb3clip_ema_stack2_bound05:
   # the mean inside the box harder. Run first on the seeds that parked.
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.5,
                 max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2}
+sb3clip_ema_stack2_bound05_anchor1:
+  # Stage 2 anchored to the stage-1 policy (`anchor_coef`: the loss adds KL(stage-1 policy
+  # || policy) on the states visited): every stage-2 arm so far lost the lap (at the full
+  # rate in 6 of 7 seeds; at 2e-5 it held 100k steps of traffic in 2 of 5, not 300k), so
+  # the lane-keeping is held by a penalty instead of a small step, at the full rate 1e-4.
+  # With the brake and a collision ending the episode, as the traffic goal needs.
+  # `--continue-from sb3clip_ema_stack2_bound05 --total-steps 250000`.
+  curla_sim: {use_brake: true}
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.5,
+                max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2, action_low: [-1.0, -0.25],
+                anchor_coef: 1.0}
+  curla_trainer: {end_on_collision: true}
+sb3clip_ema_stack2_bound05_anchor10:
+  # sb3clip_ema_stack2_bound05_anchor1 with a 10x stronger anchor (10): the bandit test's
+  # 20 all but froze the policy; somewhere between, the lap stays and traffic moves it.
+  curla_sim: {use_brake: true}
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.5,
+                max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2, action_low: [-1.0, -0.25],
+                anchor_coef: 10.0}
+  curla_trainer: {end_on_collision: true}

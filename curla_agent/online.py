@@ -79,7 +79,8 @@ PPO_PARAMS = ('lr', 'horizon', 'batch_size', 'epochs', 'gamma', 'gae_lambda', 'c
               'entropy_coef', 'value_coef', 'initial_std', 'z_dim', 'max_grad_norm',
               'action_distribution', 'eval_expected_action', 'seed', 'advantage_norm',
               'adam_eps', 'weight_init', 'mean_init_scale', 'bound_coef', 'lr_anneal_steps',
-              'eval_ema', 'action_low', 'action_high', 'obs_stack', 'sde_sample_freq')
+              'eval_ema', 'action_low', 'action_high', 'obs_stack', 'sde_sample_freq',
+              'anchor_coef')
 
 
 def agent_params_defaults() -> dict:

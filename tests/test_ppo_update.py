@@ -587,3 +587,57 @@ def test_eval_ema_averages_the_weights_evaluation_acts_with(tmp_path):
     assert np.array_equal(agent.learner.act(obs, deterministic=True).action, ema_act)
     with pytest.raises(ConfigError, match='eval_ema must be in'):
         dataclasses.replace(TINY, eval_ema=1.0)
+
+
+@pytest.mark.unit
+def test_anchor_term_is_the_gaussian_kl_to_the_anchor_policy():
+    # Two Gaussians with one sigma whose means differ by d in one component: KL = d^2/2s^2.
+    cfg = dataclasses.replace(TINY, action_distribution='linear', anchor_coef=0.5)
+    learner = PPOLearner(cfg)
+    learner.set_anchor()
+    with torch.no_grad():
+        learner.model.mean_head.bias[1] += 0.3
+    obs = torch.randn(5, cfg.obs_dim, generator=torch.Generator().manual_seed(0))
+    args = (torch.zeros(5, 2), torch.zeros(5), torch.ones(5), torch.zeros(5))
+    loss, terms = ppo_loss(learner.model, obs, *args, cfg, learner.anchor_model)
+    plain, plain_terms = ppo_loss(learner.model, obs, *args, cfg)
+    sigma = float(learner.model.std()[1])
+    want = 0.3 ** 2 / (2 * sigma ** 2)
+    assert float(terms['anchor_kl']) == pytest.approx(want, rel=1e-4)
+    assert float(loss - plain) == pytest.approx(0.5 * want, rel=1e-4)
+    assert 'anchor_kl' not in plain_terms
+    assert float(ppo_loss(learner.model, obs, *args, dataclasses.replace(cfg, anchor_coef=0.0),
+                          learner.anchor_model)[0]) == pytest.approx(float(plain))
+
+
+@pytest.mark.unit
+def test_anchor_is_the_loaded_checkpoints_policy_and_holds_it_back(tmp_path):
+    base = dataclasses.replace(TINY, action_distribution='linear', weight_init='orthogonal',
+                               eval_ema=0.5, lr=1e-2)
+    stage1 = PPOLearner(base)
+    assert stage1.anchor_model is None
+    obs = np.ones(base.obs_dim, np.float32)
+    train_throttle_bandit(stage1, obs, target=0.2, updates=3)
+    path = stage1.save(tmp_path / 'stage1.pt')
+    mean = lambda model: float(model.mean(torch.from_numpy(obs)[None])[0, 1])  # noqa: E731
+    start = mean(stage1.eval_model)
+
+    def stage2(coef):
+        learner = PPOLearner(dataclasses.replace(base, anchor_coef=coef))
+        learner.load(path)
+        train_throttle_bandit(learner, obs, target=0.9, updates=6)
+        return learner
+
+    free, anchored = stage2(0.0), stage2(20.0)
+    assert free.anchor_model is None
+    # the anchor is the checkpoint's evaluated policy (the average), and stays it
+    assert mean(anchored.anchor_model) == pytest.approx(start)
+    moved_free, moved_anchored = mean(free.model) - start, mean(anchored.model) - start
+    assert moved_free > 0.2 and moved_anchored < 0.5 * moved_free, (moved_free, moved_anchored)
+    # a checkpoint with an anchor restores it, not the policy it was saved with
+    again = PPOLearner(anchored.config)
+    again.load(anchored.save(tmp_path / 'stage2.pt'))
+    assert mean(again.anchor_model) == pytest.approx(start)
+    assert mean(again.model) == pytest.approx(mean(anchored.model))
+    with pytest.raises(ConfigError, match='anchor_coef must be >= 0'):
+        dataclasses.replace(TINY, anchor_coef=-1.0)

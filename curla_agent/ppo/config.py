@@ -139,6 +139,14 @@ class PPOConfig:
     average is what a checkpoint's policy part holds (`curla eval`, `export_policy`,
     `best.pt`), so every evaluation sees the same policy. 0 = off: evaluation acts with the
     learned networks, as in the reference."""
+    anchor_coef: float = 0.0
+    """> 0: the loss adds anchor_coef times the mean over a minibatch of KL(pi_anchor(.|s) ||
+    pi(.|s)) (summed over the action's components), with pi_anchor a frozen copy of the
+    policy a run started from: the evaluated policy (the moving average with `eval_ema`) of
+    the first checkpoint loaded that holds no anchor, e.g. a stage-1 run continued into
+    stage 2; later checkpoints keep the anchor. It pulls the policy back toward what it
+    was, on the states it now visits (not in the reference). A run started from scratch
+    has no anchor and no such term. 0 = off."""
     sde_sample_freq: int = 0
     """0 = a fresh Gaussian noise every step (the reference). k >= 1: generalized
     state-dependent exploration (gSDE, Raffin, Kober and Stulp, CoRL 2021; SB3's `use_sde` with
@@ -181,6 +189,8 @@ class PPOConfig:
              f'and {self.action_high}'),
             (self.adam_eps > 0.0, f'adam_eps must be > 0, got {self.adam_eps}'),
             (self.bound_coef >= 0.0, f'bound_coef must be >= 0, got {self.bound_coef}'),
+            (self.anchor_coef >= 0.0,
+             f'anchor_coef must be >= 0 (0 = off), got {self.anchor_coef}'),
             (0.0 <= self.eval_ema < 1.0,
              f'eval_ema must be in [0, 1) (0 = off), got {self.eval_ema}'),
             (self.sde_sample_freq >= 0,

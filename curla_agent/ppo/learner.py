@@ -78,6 +78,9 @@ class PPOLearner:
         else None."""
         if self.config.eval_ema > 0.0:
             self.eval_model = self._frozen(self.model)
+        self.anchor_model: ActorCritic | None = None
+        """The frozen policy the loss's `anchor_coef` term pulls toward (set by `load` of a
+        checkpoint that holds none, or by `set_anchor`), else None."""
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.config.lr,
                                           eps=self.config.adam_eps, fused=True)
         self.buffers = [RolloutBuffer(self.config.horizon, self.config.obs_dim,
@@ -202,6 +205,10 @@ class PPOLearner:
         frozen.requires_grad_(False)
         return frozen
 
+    def set_anchor(self) -> None:
+        """Anchor the policy (`anchor_coef`) to the one evaluation acts with now."""
+        self.anchor_model = self.snapshot()
+
     def _average(self) -> None:
         """Move the average: ema <- eval_ema * ema + (1 - eval_ema) * weights, each tensor."""
         keep = self.config.eval_ema
@@ -288,7 +295,8 @@ class PPOLearner:
         lr = learning_rate(self.config, self.n_transitions)
         for group in self.optimizer.param_groups:
             group['lr'] = lr
-        metrics = ppo_update(self.model, self.optimizer, rollout, self.config, self.generator)
+        metrics = ppo_update(self.model, self.optimizer, rollout, self.config, self.generator,
+                             self.anchor_model)
         self.n_updates += 1
         self._new_sde_draws()  # gSDE: a new sigma (SB3 draws at each rollout)
         if self.eval_model is not None:
@@ -342,6 +350,8 @@ class PPOLearner:
         }
         if self.eval_model is not None:
             state['eval_model'] = self.eval_model.state_dict()
+        if self.anchor_model is not None:
+            state['anchor_model'] = self.anchor_model.state_dict()
         if rollouts:
             state['rollouts'] = [buf.state_dict() for buf in self.buffers]
             if self.config.sde:
@@ -382,6 +392,13 @@ class PPOLearner:
         if self.eval_model is not None:
             # A checkpoint from before eval_ema was set starts the average at its weights.
             self.eval_model.load_state_dict(state.get('eval_model', state['model']))
+        if 'anchor_model' in state:
+            self.anchor_model = self._frozen(self.model)
+            self.anchor_model.load_state_dict(state['anchor_model'])
+        elif self.config.anchor_coef > 0.0:
+            self.set_anchor()  # the run starts from this checkpoint's evaluated policy
+        else:
+            self.anchor_model = None
         self.optimizer.load_state_dict(
             per_parameter_optimizer_state(state['optimizer'], list(self.model.parameters())))
         self.generator.set_state(state['generator'])

@@ -16,7 +16,8 @@ from curla_agent.ppo.config import AdvantageNorm, PPOConfig
 from curla_agent.ppo.policy import ActorCritic
 
 LOSS_TERMS = ('policy_loss', 'value_loss', 'entropy', 'approx_kl', 'clip_fraction', 'loss')
-"""The per-minibatch figures `ppo_loss` returns, averaged by `ppo_update`."""
+"""The per-minibatch figures `ppo_loss` returns, averaged by `ppo_update` (and
+'anchor_kl' with an anchor policy)."""
 
 
 class Rollout(NamedTuple):
@@ -41,12 +42,14 @@ def clipped_surrogate(ratio: torch.Tensor, advantages: torch.Tensor,
 
 def ppo_loss(model: ActorCritic, obs: torch.Tensor, actions: torch.Tensor,
              old_log_probs: torch.Tensor, advantages: torch.Tensor, returns: torch.Tensor,
-             config: PPOConfig) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+             config: PPOConfig, anchor: ActorCritic | None = None
+             ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The PPO loss of one minibatch (to backpropagate) and its named terms.
 
     loss = L_clip + c_v * mean((V - R)^2) - c_e * H, with the distribution over raw
     actions of `model.distribution`: a Gaussian (its entropy does not depend on the state:
     sum log sigma + c) or a Beta (torch's log-prob and entropy, both state-dependent).
+    With an `anchor` policy and `anchor_coef` > 0, plus anchor_coef * mean KL(anchor || pi).
     """
     dist = model.distribution(obs)
     new_log_probs = dist.log_prob(actions).sum(-1)
@@ -61,12 +64,19 @@ def ppo_loss(model: ActorCritic, obs: torch.Tensor, actions: torch.Tensor,
         below = torch.clamp(model.action_center - model.action_half_range - dist.mean, min=0.0)
         above = torch.clamp(dist.mean - model.action_center - model.action_half_range, min=0.0)
         loss = loss + config.bound_coef * (below ** 2 + above ** 2).sum(-1).mean()
+    terms = {}
+    if anchor is not None and config.anchor_coef > 0.0:
+        with torch.no_grad():
+            anchor_dist = anchor.distribution(obs)
+        anchor_kl = torch.distributions.kl_divergence(anchor_dist, dist).sum(-1).mean()
+        loss = loss + config.anchor_coef * anchor_kl
+        terms['anchor_kl'] = anchor_kl
     with torch.no_grad():
         # k3 estimator of KL(old || new) (Schulman's blog, as CleanRL / SB3).
         approx_kl = ((ratio - 1.0) - log_ratio).mean()
         clip_fraction = ((ratio - 1.0).abs() > config.clip_eps).float().mean()
-    terms = {'policy_loss': policy_loss, 'value_loss': value_loss, 'entropy': entropy,
-             'approx_kl': approx_kl, 'clip_fraction': clip_fraction, 'loss': loss}
+    terms.update(policy_loss=policy_loss, value_loss=value_loss, entropy=entropy,
+                 approx_kl=approx_kl, clip_fraction=clip_fraction, loss=loss)
     return loss, terms
 
 
@@ -76,13 +86,17 @@ def normalize_advantages(advantages: np.ndarray) -> np.ndarray:
 
 
 def ppo_update(model: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Rollout,
-               config: PPOConfig, generator: torch.Generator) -> dict[str, float]:
-    """Run `epochs` passes of shuffled minibatches; return the mean of each loss term."""
+               config: PPOConfig, generator: torch.Generator,
+               anchor: ActorCritic | None = None) -> dict[str, float]:
+    """Run `epochs` passes of shuffled minibatches; return the mean of each loss term.
+
+    `anchor`: the frozen policy of `anchor_coef` (None: no anchor term).
+    """
     n = rollout.obs.shape[0]
     advantages = rollout.advantages
     if config.advantage_norm is AdvantageNorm.ROLLOUT:
         advantages = torch.from_numpy(normalize_advantages(advantages.numpy()))
-    totals = dict.fromkeys(LOSS_TERMS, 0.0)
+    totals: dict[str, float] = {}
     count = 0
     for _epoch in range(config.epochs):
         order = torch.randperm(n, generator=generator)
@@ -94,13 +108,13 @@ def ppo_update(model: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Ro
                     mb_advantages.std() + 1e-8)
             loss, terms = ppo_loss(model, rollout.obs[mb], rollout.actions[mb],
                                    rollout.log_probs[mb], mb_advantages,
-                                   rollout.returns[mb], config)
+                                   rollout.returns[mb], config, anchor)
             optimizer.zero_grad()
             loss.backward()
             if config.max_grad_norm > 0.0:
                 torch.nn.utils.clip_grad_norm_(model.parameters(), config.max_grad_norm)
             optimizer.step()
             for name, value in terms.items():
-                totals[name] += value.item()
+                totals[name] = totals.get(name, 0.0) + value.item()
             count += 1
     return {name: total / count for name, total in totals.items()}
