@@ -181,6 +181,9 @@ class _Worker:
     """Evaluation action set at run time (set_mode); None = the policy's own."""
     pending: _Pending | None = None
     """The acted-on step whose reward has not come yet."""
+    switched: bool = False
+    """The mode changed while `pending` awaited its reward: the next step says whether it
+    ended the episode (then it completes the transition) or not (then it is dropped)."""
     last_step: int | None = None
     last_action: np.ndarray | None = None
     bootstrap_obs: np.ndarray | None = None
@@ -276,6 +279,11 @@ class OnlineAgent:
         if step == wk.last_step and not done and wk.last_action is not None:
             return StepOutcome(wk.last_action, None,
                                f'step {step} repeated; resent its action, recorded nothing')
+        if wk.switched:
+            wk.switched = False
+            if wk.pending is not None and not (done and wk.last_step is not None
+                                               and step == wk.last_step + 1):
+                self._drop_pending(wk, k)  # switched mid-episode: cut, as a switch always was
         if obs is not None:
             obs = self._stacked(wk, obs, step)
             if self.obs_norm is not None:
@@ -376,11 +384,11 @@ class OnlineAgent:
         full = [self.learner.stream_full(k) for k in range(len(self.workers))]
         if not any(full) or not (force or all(full[k] for k in training)):
             return None, ()
-        if force:
-            for k in training:
-                wk = self.workers[k]
-                if not full[k] and wk.pending is not None:
-                    self._drop_pending(wk, k)  # ends its partial stream, bootstrapped
+        for k, wk in enumerate(self.workers):
+            if wk.pending is not None and (wk.switched or (force and not full[k])):
+                # a worker out of TRAIN whose done step is late, or (force) one the update
+                # does not wait for: its partial stream ends there, bootstrapped
+                self._drop_pending(wk, k)
         metrics = self.learner.update([wk.bootstrap_obs if full[k] else None
                                        for k, wk in enumerate(self.workers)])
         released = []
@@ -442,7 +450,14 @@ class OnlineAgent:
 
     def set_mode(self, mode: AgentMode | str, eval_action: str | None = None,
                  worker: int = 0, new_snapshot: bool = False) -> StepOutcome:
-        """Switch a worker TRAIN / EVAL; its unfinished transition is dropped (chain cut).
+        """Switch a worker TRAIN / EVAL; its unfinished transition waits for the next step.
+
+        That transition is completed if the worker's next step is the done step that ends
+        it, else dropped (the chain cut), as a switch mid-episode. Between episodes the
+        trainer switches the mode as soon as the episode has ended, and over the graph the
+        done step may reach the agent after the switch (its latent comes from the encoder,
+        the switch from the trainer): that transition is learned from all the same, as
+        in-process, where the done step always comes first.
 
         `eval_action` says how EVAL acts until the next `set_mode`: 'expected' (E[clip(a)])
         or 'mean' (clip(mean), the paper's greedy action); None or '' = the policy's own
@@ -459,7 +474,7 @@ class OnlineAgent:
             raise ConfigError(f'unknown evaluation action {eval_action!r}; valid: {valid}')
         wk = self.workers[worker]
         if mode is not wk.mode and wk.pending is not None:
-            self._drop_pending(wk, worker)
+            wk.switched = True  # _step completes or drops it
         if wk.held is not None:
             self._warn(f'worker {worker}: mode set while a step was held; it gets no action')
             wk.held = None

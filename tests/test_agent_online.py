@@ -167,11 +167,53 @@ def test_mode_switch_and_names():
     a.on_step(LAT, MEAS, 0.0, False, 0)
     a.on_step(LAT, MEAS, 1.0, False, 1)
     a.set_mode('eval')
+    # switched mid-episode: the next step is not a done one, so the transition in flight
+    # (step 1's action) is dropped and the chain cut after step 0's
+    assert a.on_step(LAT, MEAS, 1.0, False, 2).action is not None
     assert a.workers[0].pending is None and a.learner.buffer.dones[0] == 1
+    assert len(a.learner.buffer) == 1 and a.n_dropped == 1
     with pytest.raises(ConfigError, match="AgentMode: unknown value 'explore'; valid: 'train'"):
         a.set_mode('explore')
     with pytest.raises(ConfigError, match='measurement_scale'):
         OnlineAgent(TINY, OnlineConfig(measurement_scale=(1.0,)))
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('truncated', [False, True])
+def test_a_done_step_that_arrives_after_the_switch_still_completes_its_transition(truncated):
+    # Over the graph the trainer switches the mode as soon as an episode ends, and the
+    # done step's latent may reach the agent after it: that must learn what in-process
+    # (done step, then the switch) learns, down to the weights of the update it triggers.
+    def run(switch_first):
+        a = agent()
+        for step in range(5):
+            a.on_step(LAT * step, MEAS, 0.5 * step, False, step)
+        if switch_first:
+            a.set_mode('eval')
+        out = a.on_step(LAT, MEAS, 2.0, True, 5, truncated=truncated)  # the 5th transition
+        if not switch_first:
+            a.set_mode('eval')
+        assert out.action is None and a.n_dropped == 0
+        assert a.learner.n_updates == 1 and out.metrics['rollout_len'] == 5
+        evaluation = a.on_step(LAT, MEAS, 0.0, False, 0).action  # the next episode
+        return a, evaluation
+
+    (late, late_act), (inproc, inproc_act) = run(True), run(False)
+    np.testing.assert_array_equal(late_act, inproc_act)
+    for p, q in zip(late.learner.model.parameters(), inproc.learner.model.parameters(),
+                    strict=True):
+        torch.testing.assert_close(p, q, rtol=0, atol=0)
+
+
+@pytest.mark.unit
+def test_a_switch_whose_done_step_never_comes_drops_at_the_next_episode():
+    a = agent()
+    a.on_step(LAT, MEAS, 0.0, False, 0)
+    a.on_step(LAT, MEAS, 1.0, False, 1)
+    a.set_mode('eval')
+    out = a.on_step(LAT, MEAS, 0.0, False, 0)  # step 0 of the next episode instead
+    assert out.warning is None and out.action is not None  # a switch's cut, not a lost done
+    assert a.workers[0].pending is None and a.n_dropped == 1 and len(a.learner.buffer) == 1
 
 
 @pytest.mark.unit

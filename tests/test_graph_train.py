@@ -181,24 +181,34 @@ def test_train_with_two_workers_runs_a_sim_and_an_encoder_each_and_trains_the_bu
         assert any(evaluation for _, evaluation in frames) == (k == 0)
 
 
-def test_composed_nodes_run_the_curriculum_in_two_processes(params_file, tmp_path):
+def test_composed_nodes_run_the_same_episodes_as_a_process_each(params_file, tmp_path):
     # `--compose`: the sim and encoder in one process, the agent and trainer in another.
-    # Not held to equal a run with a process a node: on a quiet machine the first episode
-    # differed in the third digit (README, "Composition"), cause not found yet.
+    # The same nodes on the same seeds: every episode field for field, the learning in
+    # them included (a 128-step horizon: episode 3 acts with updated weights), and both
+    # equal to the in-process loop. The evaluation (episode 2) switches the agent's mode
+    # twice: the done step that completes episode 1's last transition may reach the agent
+    # after the switch (it once made a graph run differ in the third digit, one in two).
+    common = ['--params', str(params_file), '--runs-dir', 'runs', '--no-bag',
+              '--max-episode-steps', '60', '--switch-episode', '2', '--eval-every', '2',
+              '--episodes', '3']
+    from curla_trainer.bag.analyze import compare_records
     from curla_trainer.metrics import read_records
 
-    run = 'composed'
-    out = _curla('train', '--run', run, '--params', str(params_file), '--runs-dir', 'runs',
-                 '--no-bag', '--max-episode-steps', '60', '--switch-episode', '2',
-                 '--eval-every', '2', '--episodes', '3', '--compose', cwd=tmp_path)
-    assert out.returncode == 0, out.stdout + out.stderr
-    records = read_records(tmp_path / 'runs' / run / 'metrics.csv')
-    assert [(r.episode, r.evaluation, r.train_episode, r.stage) for r in records] == [
+    runs = {}
+    for name, extra in (('inprocess', ['--in-process']), ('one', []),
+                        ('composed', ['--compose'])):
+        out = _curla('train', '--run', name, *common, *extra, cwd=tmp_path)
+        assert out.returncode == 0, out.stdout + out.stderr
+        runs[name] = read_records(tmp_path / 'runs' / name / 'metrics.csv')
+    assert [(r.episode, r.evaluation, r.train_episode, r.stage) for r in runs['composed']] == [
         (0, False, 0, 1), (1, False, 1, 1), (2, True, 2, 2), (3, False, 2, 2)]
-    assert all(r.steps > 0 and r.termination.value != 'aborted' for r in records)
-    logs = {p.name for p in (tmp_path / 'runs' / run / 'logs').iterdir()}
+    for name in ('one', 'composed'):
+        assert len(runs[name]) == 4
+        for a, b in zip(runs['inprocess'], runs[name], strict=True):
+            assert compare_records(a, b) == {}, name
+    logs = {p.name for p in (tmp_path / 'runs' / 'composed' / 'logs').iterdir()}
     assert logs == {'curla_worker.log', 'curla_learner.log'}
-    params = yaml.safe_load((tmp_path / 'runs' / run / 'params.yaml').read_text())
+    params = yaml.safe_load((tmp_path / 'runs' / 'composed' / 'params.yaml').read_text())
     assert params['curla_trainer']['ros__parameters']['compose'] is True
     assert 'nodes composed' in out.stdout
     # the trainer's progress lines reach the terminal from the composed process too
