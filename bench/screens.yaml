@@ -204,3 +204,36 @@ sb3clip_ema_stack2_bound05_anchor10:
                 max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2, action_low: [-1.0, -0.25],
                 anchor_coef: 10.0}
   curla_trainer: {end_on_collision: true}
+sb3clip_ema_stack2_bound05_traffic:
+  # The control for the anchor arms without the brake: the tuned preset's stage-1 policies
+  # (sb3clip_ema_stack2_bound05) into 100k steps of stage 2 at the full rate with a
+  # collision ending the episode, nothing else changed. The brake arms anchored to them
+  # (anchor1, anchor10, stopped at 198k and 219k) crawled: the stage-1 throttle mean sits
+  # near 0 at low speed, so with a brake in the box about half its samples brake, and the
+  # anchor holds that mean where it was (training episodes at 0.5-9 km/h, `stopped`).
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.5,
+                max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2}
+  curla_trainer: {end_on_collision: true}
+sb3clip_ema_stack2_bound05_anchor1_nobrake:
+  # sb3clip_ema_stack2_bound05_traffic anchored to its stage-1 policy (anchor_coef 1):
+  # does the anchor keep the lap that stage 2 at the full rate loses?
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.5,
+                max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2, anchor_coef: 1.0}
+  curla_trainer: {end_on_collision: true}
+sb3clip_ema_stack2_bound05_brake:
+  # The tuned preset with the brake in the box from the first step (`use_brake`, throttle
+  # down to -0.25), stage 1 from scratch: the brake arms that got it only at the switch
+  # crawled, their stage-1 throttle mean near 0 at low speed making half the samples brake.
+  # Here stage 1 learns the pedal's whole range; then stage 2 can be anchored to it.
+  curla_sim: {use_brake: true}
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.5,
+                max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2, action_low: [-1.0, -0.25]}
+sb3clip_ema_stack2_bound05_brake_anchor1:
+  # sb3clip_ema_stack2_bound05_brake's stage-1 policies into 100k steps of stage 2 with a
+  # collision ending the episode, anchored to them (anchor_coef 1).
+  # `--continue-from sb3clip_ema_stack2_bound05_brake --total-steps 250000`.
+  curla_sim: {use_brake: true}
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.5,
+                max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2, action_low: [-1.0, -0.25],
+                anchor_coef: 1.0}
+  curla_trainer: {end_on_collision: true}
