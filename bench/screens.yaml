@@ -237,3 +237,17 @@ sb3clip_ema_stack2_bound05_brake_anchor1:
                 max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2, action_low: [-1.0, -0.25],
                 anchor_coef: 1.0}
   curla_trainer: {end_on_collision: true}
+sb3clip_ema_stack2_bound05_brake3_anchor1:
+  # A brake of its own, added at the switch: the tuned preset's stage-1 policies
+  # (sb3clip_ema_stack2_bound05) get a third action, whose positive part brakes
+  # (`Control.from_action`), its mean starting at -0.5 whatever the state (about 11 % of
+  # samples brake a little, evaluation's E[clip(a)] does not brake at all), steer and
+  # throttle as they were and anchored to stage 1 (anchor_coef 1 over those two). The
+  # brake in the pedal's range (the earlier brake arms) made half the stage-1 samples at
+  # low speed brake and the anchored runs crawled. 100k steps of stage 2, a collision
+  # ending the episode. `--continue-from sb3clip_ema_stack2_bound05 --total-steps 250000`.
+  curla_sim: {use_brake: true}
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.5,
+                max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2, anchor_coef: 1.0,
+                action_low: [-1.0, 0.0, -0.5], action_high: [1.0, 1.0, 1.0]}
+  curla_trainer: {end_on_collision: true}

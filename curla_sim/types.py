@@ -23,14 +23,19 @@ class Control(NamedTuple):
 
     @classmethod
     def from_action(cls, action) -> 'Control':
-        """The command of an agent's action (steer, pedal): the one mapping of both.
+        """The command of an agent's action (steer, pedal[, brake]): the one mapping of all.
 
         A pedal >= 0 is the throttle; a negative pedal brakes with its magnitude (an agent
         whose action box reaches below 0: the sim applies the brake only with `use_brake`,
-        else the car coasts as with pedal 0, and today's box [0, 1] never brakes).
+        else the car coasts as with pedal 0, and today's box [0, 1] never brakes). A third
+        component is a brake of its own: its positive part brakes (and 0 or below does
+        not), on top of a negative pedal's.
         """
         steer, pedal = float(action[0]), float(action[1])
-        return cls(steer, max(pedal, 0.0), max(-pedal, 0.0))
+        brake = max(-pedal, 0.0)
+        if len(action) > 2:
+            brake += max(float(action[2]), 0.0)
+        return cls(steer, max(pedal, 0.0), brake)
 
     def sanitized(self) -> tuple['Control', bool]:
         """Clamp to the valid box; NaN/inf become 0. Returns (control, was_changed)."""

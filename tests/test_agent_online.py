@@ -485,7 +485,11 @@ def test_a_linear_checkpoint_loads_into_a_wider_action_box_and_a_tanh_mapped_one
             # A tanh-mapped mean means another action in another box.
             with pytest.raises(CheckpointError, match='action_low'):
                 PPOLearner(brake).load(tmp_path / 'clipped.pt')
-    three = dataclasses.replace(TINY, action_distribution='linear', action_low=(-1.0, 0.0, 0.0),
+    three = dataclasses.replace(TINY, action_distribution='linear', action_low=(-1.0, 0.0, -1.0),
                                 action_high=(1.0, 1.0, 1.0))
-    with pytest.raises(CheckpointError, match='action_low'):  # another number of actions
-        PPOLearner(three).load(tmp_path / 'linear.pt')
+    wide = PPOLearner(three)
+    wide.load(tmp_path / 'linear.pt')  # a brake added (test_ppo_update: widen)
+    wide.save(tmp_path / 'three.pt')
+    with pytest.raises(CheckpointError, match='action_low'):  # fewer actions: never
+        PPOLearner(dataclasses.replace(TINY, action_distribution='linear')).load(
+            tmp_path / 'three.pt')

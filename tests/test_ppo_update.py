@@ -641,3 +641,58 @@ def test_anchor_is_the_loaded_checkpoints_policy_and_holds_it_back(tmp_path):
     assert mean(again.model) == pytest.approx(mean(anchored.model))
     with pytest.raises(ConfigError, match='anchor_coef must be >= 0'):
         dataclasses.replace(TINY, anchor_coef=-1.0)
+
+
+@pytest.mark.unit
+def test_a_brake_added_to_a_trained_policy_changes_nothing_else(tmp_path):
+    from curla_sim.types import Control
+
+    two = dataclasses.replace(TINY, action_distribution='linear', weight_init='orthogonal',
+                              eval_ema=0.5, lr=1e-2)
+    trained = PPOLearner(two)
+    obs = np.linspace(-1, 1, two.obs_dim).astype(np.float32)
+    train_throttle_bandit(trained, obs, target=0.6, updates=2)
+    path = trained.save(tmp_path / 'two.pt')
+    three = dataclasses.replace(two, action_low=(-1.0, 0.0, -1.0), action_high=(1.0, 1.0, 1.0),
+                                anchor_coef=1.0)
+    braked = PPOLearner(three)
+    braked.load(path)
+    x = torch.from_numpy(np.stack([obs, -obs, 0.5 * obs]))
+    for old, new in ((trained.model, braked.model), (trained.eval_model, braked.eval_model)):
+        torch.testing.assert_close(new.mean(x)[:, :2], old.mean(x), rtol=0, atol=0)
+        torch.testing.assert_close(new.mean(x)[:, 2], torch.full((3,), -1.0))  # the box's edge
+        torch.testing.assert_close(new.value(x), old.value(x), rtol=0, atol=0)
+    assert float(braked.model.std()[2]) == pytest.approx(three.initial_std)
+    # evaluation brakes with nothing: E[clip(a)] of the brake is below 0, read as no brake
+    act = braked.act(obs, deterministic=True)
+    want = trained.act(obs, deterministic=True).action
+    np.testing.assert_allclose(act.action[:2], want, rtol=1e-6)
+    assert act.action[2] < 0 and Control.from_action(act.action).brake == 0.0
+    assert Control.from_action([0.0, 0.4, 0.3]) == Control(0.0, 0.4, 0.3)
+    # the anchor (the averaged policy) holds steer and throttle: moving the brake's mean
+    # leaves its term as it was, moving the throttle's does not
+    assert braked.anchor_actions == 2
+    args = (torch.zeros(3, 3), torch.zeros(3), torch.ones(3), torch.zeros(3))
+
+    def anchor_kl():
+        _, terms = ppo_loss(braked.model, x, *args, three, braked.anchor_model,
+                            braked.anchor_actions)
+        return float(terms['anchor_kl'])
+
+    start = anchor_kl()
+    with torch.no_grad():
+        braked.model.mean_head.bias[2] += 0.7
+    assert anchor_kl() == pytest.approx(start, rel=1e-6)
+    with torch.no_grad():
+        braked.model.mean_head.bias[1] += 0.5
+    assert anchor_kl() > start + 0.1
+    # it learns and round-trips: the brake learns, the anchor and its width are kept
+    before = float(braked.model.mean_head.bias[2])
+    for _ in range(2):
+        last = fill(braked)
+        braked.update(last)
+    assert float(braked.model.mean_head.bias[2]) != before
+    again = PPOLearner(three)
+    again.load(braked.save(tmp_path / 'three.pt'))
+    assert again.anchor_actions == 2
+    torch.testing.assert_close(again.anchor_model.mean(x), braked.anchor_model.mean(x))

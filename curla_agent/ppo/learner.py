@@ -81,6 +81,11 @@ class PPOLearner:
         self.anchor_model: ActorCritic | None = None
         """The frozen policy the loss's `anchor_coef` term pulls toward (set by `load` of a
         checkpoint that holds none, or by `set_anchor`), else None."""
+        self.anchor_actions = self.config.action_dim
+        """The action components the anchor term holds (the first ones)."""
+        self.model_box = (self.model.action_center.clone(),
+                          self.model.action_half_range.clone())
+        """The configured box's (center, half range): what a loaded checkpoint's is reset to."""
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.config.lr,
                                           eps=self.config.adam_eps, fused=True)
         self.buffers = [RolloutBuffer(self.config.horizon, self.config.obs_dim,
@@ -205,9 +210,14 @@ class PPOLearner:
         frozen.requires_grad_(False)
         return frozen
 
-    def set_anchor(self) -> None:
-        """Anchor the policy (`anchor_coef`) to the one evaluation acts with now."""
+    def set_anchor(self, actions: int | None = None) -> None:
+        """Anchor the policy (`anchor_coef`) to the one evaluation acts with now.
+
+        `actions`: the anchor holds the first that many action components (default all),
+        e.g. those a checkpoint had before `widen_policy_state` added a brake.
+        """
         self.anchor_model = self.snapshot()
+        self.anchor_actions = self.config.action_dim if actions is None else int(actions)
 
     def _average(self) -> None:
         """Move the average: ema <- eval_ema * ema + (1 - eval_ema) * weights, each tensor."""
@@ -296,7 +306,7 @@ class PPOLearner:
         for group in self.optimizer.param_groups:
             group['lr'] = lr
         metrics = ppo_update(self.model, self.optimizer, rollout, self.config, self.generator,
-                             self.anchor_model)
+                             self.anchor_model, self.anchor_actions)
         self.n_updates += 1
         self._new_sde_draws()  # gSDE: a new sigma (SB3 draws at each rollout)
         if self.eval_model is not None:
@@ -352,6 +362,7 @@ class PPOLearner:
             state['eval_model'] = self.eval_model.state_dict()
         if self.anchor_model is not None:
             state['anchor_model'] = self.anchor_model.state_dict()
+            state['anchor_actions'] = self.anchor_actions
         if rollouts:
             state['rollouts'] = [buf.state_dict() for buf in self.buffers]
             if self.config.sde:
@@ -377,10 +388,13 @@ class PPOLearner:
                  if tuple_if_list(saved.get(k)) != tuple_if_list(mine[k])}
         if (saved.get('sde_sample_freq', 0) > 0) != self.config.sde:  # log_std's shape
             wrong['sde_sample_freq'] = (saved.get('sde_sample_freq', 0), mine['sde_sample_freq'])
-        if (saved.get('action_distribution') == mine['action_distribution'] == 'linear'
-                and len(saved['action_low']) == len(mine['action_low'])):
+        saved_dims, dims = len(saved['action_low']), len(mine['action_low'])
+        linear = (saved.get('action_distribution') == mine['action_distribution'] == 'linear'
+                  and not self.config.sde)
+        if linear and saved_dims <= dims:
             # The linear mean is in action units and unbounded: the box only clips what the
-            # env gets (and sets the bound loss), so it may change, e.g. a brake for traffic.
+            # env gets (and sets the bound loss), so it may change, e.g. a brake for traffic,
+            # and components may be added after the saved ones (`widen_policy_state`).
             wrong.pop('action_low', None)
             wrong.pop('action_high', None)
         if wrong:
@@ -388,19 +402,34 @@ class PPOLearner:
                 'checkpoint does not fit this model; (saved, configured) differ: '
                 + ', '.join(f'{k}={v[0]} vs {v[1]}' for k, v in wrong.items())
             )
-        self.model.load_state_dict(state['model'])
+
+        def policy(part: dict) -> dict:
+            return widen_policy_state(part, self.config) if saved_dims < dims else part
+
+        self.model.load_state_dict(policy(state['model']))
         if self.eval_model is not None:
             # A checkpoint from before eval_ema was set starts the average at its weights.
-            self.eval_model.load_state_dict(state.get('eval_model', state['model']))
+            self.eval_model.load_state_dict(policy(state.get('eval_model', state['model'])))
         if 'anchor_model' in state:
             self.anchor_model = self._frozen(self.model)
             self.anchor_model.load_state_dict(state['anchor_model'])
+            self.anchor_actions = int(state.get('anchor_actions', dims))
         elif self.config.anchor_coef > 0.0:
-            self.set_anchor()  # the run starts from this checkpoint's evaluated policy
+            self.set_anchor(saved_dims)  # the run starts from this checkpoint's policy
         else:
             self.anchor_model = None
-        self.optimizer.load_state_dict(
-            per_parameter_optimizer_state(state['optimizer'], list(self.model.parameters())))
+        for model in (self.model, self.eval_model, self.anchor_model):
+            if model is not None:  # the configured box, whatever the checkpoint's was
+                model.action_center.copy_(self.model_box[0])
+                model.action_half_range.copy_(self.model_box[1])
+        optimizer = per_parameter_optimizer_state(state['optimizer'],
+                                                  list(self.model.parameters()))
+        if saved_dims < dims:  # fresh moments for the widened tensors
+            shapes = [p.shape for p in self.model.parameters()]
+            optimizer = {**optimizer, 'state': {
+                i: v for i, v in optimizer['state'].items()
+                if v['exp_avg'].shape == shapes[i]}}
+        self.optimizer.load_state_dict(optimizer)
         self.generator.set_state(state['generator'])
         self.n_updates = int(state['n_updates'])
         self.n_transitions = int(state['n_transitions'])
@@ -432,6 +461,33 @@ class PPOLearner:
         state = load_checkpoint(path)
         self.load_state_dict(state)
         return dict(state.get('extra', {}))
+
+
+def widen_policy_state(model_state: dict, config: PPOConfig) -> dict:
+    """A linear Gaussian policy's weights with action components added after its own.
+
+    Each added component k starts with a mean of config.action_low[k] whatever the state
+    (a zero weight row, that bias) and sigma = initial_std: for a brake added to a trained
+    (steer, throttle) policy, a mean at the box's lower edge that `Control.from_action`
+    reads as no brake, with a few samples above it to explore. The saved components and
+    the value function are untouched.
+    """
+    state = dict(model_state)
+    weight, bias = state['mean_head.weight'], state['mean_head.bias']
+    old, new = bias.shape[0], config.action_dim
+    if old >= new:
+        return state
+    added = new - old
+    state['mean_head.weight'] = torch.cat([weight, weight.new_zeros(added, weight.shape[1])])
+    state['mean_head.bias'] = torch.cat(
+        [bias, torch.tensor(config.action_low[old:], dtype=bias.dtype)])
+    log_std = state['log_std']
+    state['log_std'] = torch.cat(
+        [log_std, log_std.new_full((added,), math.log(config.initial_std))])
+    low = torch.tensor(config.action_low, dtype=torch.float32)
+    high = torch.tensor(config.action_high, dtype=torch.float32)
+    state['action_center'], state['action_half_range'] = (high + low) / 2, (high - low) / 2
+    return state
 
 
 def tuple_if_list(value):

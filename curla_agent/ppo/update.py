@@ -42,14 +42,16 @@ def clipped_surrogate(ratio: torch.Tensor, advantages: torch.Tensor,
 
 def ppo_loss(model: ActorCritic, obs: torch.Tensor, actions: torch.Tensor,
              old_log_probs: torch.Tensor, advantages: torch.Tensor, returns: torch.Tensor,
-             config: PPOConfig, anchor: ActorCritic | None = None
+             config: PPOConfig, anchor: ActorCritic | None = None,
+             anchor_actions: int | None = None
              ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The PPO loss of one minibatch (to backpropagate) and its named terms.
 
     loss = L_clip + c_v * mean((V - R)^2) - c_e * H, with the distribution over raw
     actions of `model.distribution`: a Gaussian (its entropy does not depend on the state:
     sum log sigma + c) or a Beta (torch's log-prob and entropy, both state-dependent).
-    With an `anchor` policy and `anchor_coef` > 0, plus anchor_coef * mean KL(anchor || pi).
+    With an `anchor` policy and `anchor_coef` > 0, plus anchor_coef * mean KL(anchor || pi)
+    over the first `anchor_actions` action components (default all).
     """
     dist = model.distribution(obs)
     new_log_probs = dist.log_prob(actions).sum(-1)
@@ -68,7 +70,14 @@ def ppo_loss(model: ActorCritic, obs: torch.Tensor, actions: torch.Tensor,
     if anchor is not None and config.anchor_coef > 0.0:
         with torch.no_grad():
             anchor_dist = anchor.distribution(obs)
-        anchor_kl = torch.distributions.kl_divergence(anchor_dist, dist).sum(-1).mean()
+        held = dist
+        if anchor_actions is not None and anchor_actions < config.action_dim:
+            # a Gaussian (widen_policy_state widens the linear one only): its first components
+            k = anchor_actions
+            anchor_dist = torch.distributions.Normal(anchor_dist.loc[..., :k],
+                                                     anchor_dist.scale[..., :k])
+            held = torch.distributions.Normal(dist.loc[..., :k], dist.scale[..., :k])
+        anchor_kl = torch.distributions.kl_divergence(anchor_dist, held).sum(-1).mean()
         loss = loss + config.anchor_coef * anchor_kl
         terms['anchor_kl'] = anchor_kl
     with torch.no_grad():
@@ -87,10 +96,12 @@ def normalize_advantages(advantages: np.ndarray) -> np.ndarray:
 
 def ppo_update(model: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Rollout,
                config: PPOConfig, generator: torch.Generator,
-               anchor: ActorCritic | None = None) -> dict[str, float]:
+               anchor: ActorCritic | None = None,
+               anchor_actions: int | None = None) -> dict[str, float]:
     """Run `epochs` passes of shuffled minibatches; return the mean of each loss term.
 
-    `anchor`: the frozen policy of `anchor_coef` (None: no anchor term).
+    `anchor`: the frozen policy of `anchor_coef` (None: no anchor term), holding the first
+    `anchor_actions` action components (None: all).
     """
     n = rollout.obs.shape[0]
     advantages = rollout.advantages
@@ -108,7 +119,7 @@ def ppo_update(model: ActorCritic, optimizer: torch.optim.Optimizer, rollout: Ro
                     mb_advantages.std() + 1e-8)
             loss, terms = ppo_loss(model, rollout.obs[mb], rollout.actions[mb],
                                    rollout.log_probs[mb], mb_advantages,
-                                   rollout.returns[mb], config, anchor)
+                                   rollout.returns[mb], config, anchor, anchor_actions)
             optimizer.zero_grad()
             loss.backward()
             if config.max_grad_norm > 0.0:
