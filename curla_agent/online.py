@@ -491,6 +491,20 @@ class OnlineAgent:
         metrics, released = self._update_if_ready()
         return StepOutcome(None, metrics, None, released)
 
+    def set_stage(self, stage: int) -> bool:
+        """The curriculum stage of the episode about to start; True if it anchored now.
+
+        From stage 2 on, with `anchor_coef` > 0 and no anchor yet (one a checkpoint held
+        is kept), the policy is anchored to what evaluation acts with now: stage 1's.
+        """
+        learner = self.learner
+        if int(stage) < 2 or self.ppo.anchor_coef <= 0.0 or learner.anchor_model is not None:
+            return False
+        learner.set_anchor()
+        _LOG.info('stage %d: the policy is anchored to the one stage 1 ended with '
+                  '(anchor_coef %g)', int(stage), self.ppo.anchor_coef)
+        return True
+
     @property
     def eval_action(self) -> str:
         """How worker 0's EVAL acts now: 'expected' (E[clip(a)]) or 'mean' (clip(mean))."""

@@ -37,6 +37,7 @@ def run_episode(world: World, encoder, agent, core: TrainerCore,
     if plan is None:
         return None, 0
     core.begin(plan)
+    agent.set_stage(plan.stage)
     if plan.evaluation:
         agent.set_mode(AgentMode.EVAL, eval_action=plan.eval_action or None)
     else:
@@ -131,6 +132,7 @@ class WorkerLoop:
             return False
         slot.t0 = time.perf_counter()
         self.core.begin(plan)
+        self.agent.set_stage(plan.stage)
         if plan.evaluation:
             # A round evaluates the policy of its start: its first episode takes a new
             # snapshot (with several workers), the others keep it.

@@ -259,6 +259,23 @@ def test_a_new_eval_round_takes_a_new_snapshot_and_the_same_round_keeps_it(ros):
     assert not bad.successful and agent.agent.workers[0].snapshot is not first
 
 
+def test_the_trainers_stage_2_anchors_the_policy_once_with_anchor_coef(ros):
+    plain = ros.add(AgentNode(context=ros.context))
+    anchored = ros.add(AgentNode(context=ros.context, namespace='/b', parameter_overrides=[
+        Parameter('anchor_coef', value=1.0)]))
+    for node in (plain, anchored):
+        assert node.set_parameters([Parameter('stage', value=1)])[0].successful
+        assert node.agent.learner.anchor_model is None
+        assert node.set_parameters([Parameter('mode', value='train'),
+                                    Parameter('stage', value=2)])[1].successful
+    assert plain.agent.learner.anchor_model is None
+    anchor = anchored.agent.learner.anchor_model
+    assert anchor is not None
+    assert anchored.set_parameters([Parameter('stage', value=2)])[0].successful
+    assert anchored.agent.learner.anchor_model is anchor  # the switch's, kept
+    assert not anchored.set_parameters([Parameter('stage', value='2')])[0].successful
+
+
 def _worker_peer(ros, worker: int, workers: int):
     """A peer node on one worker's topics: (the controls it got, its latent, status and
     reward publishers), matched with the agent."""

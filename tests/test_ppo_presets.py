@@ -78,3 +78,29 @@ def test_the_train_command_offers_the_presets_its_files_define(tmp_path, monkeyp
     with pytest.raises(SystemExit):
         parser.parse_args(['train', '--ppo', 'tuned'])
     assert parser.parse_args(['train', '--preset', 'quick']).preset == 'quick'
+
+
+def test_an_in_process_run_anchors_at_the_curriculum_switch(tiny_train, tmp_path):
+    # 150 steps, the switch at step 64 (episode 2, from step 120), the first update at 128:
+    # the anchor is the policy before any update, the weights any learner of the seed
+    # starts with; the run without anchor_coef holds none.
+    import dataclasses
+
+    import torch
+
+    from curla_agent.online import agent_configs
+    from curla_agent.ppo import PPOLearner
+    from curla_agent.ppo.checkpoint import load_checkpoint
+    from curla_trainer import launch
+
+    base = launch.load_yaml(launch.DEFAULT_PARAMS)
+    launch.node_params(base, 'curla_agent')['anchor_coef'] = 1.0
+    params = tiny_train(tmp_path / 'anchored', seed=1, base=base)
+    state = load_checkpoint(tmp_path / 'anchored' / 'checkpoints' / 'agent.pt')
+    assert state['n_updates'] == 1 and state['anchor_actions'] == 2
+    ppo, _ = agent_configs(launch.node_params(params, 'curla_agent'))
+    fresh = PPOLearner(dataclasses.replace(ppo, seed=1)).model.state_dict()
+    assert all(torch.equal(v, fresh[k]) for k, v in state['anchor_model'].items())
+    assert not all(torch.equal(v, fresh[k]) for k, v in state['model'].items())
+    tiny_train(tmp_path / 'plain', seed=1)
+    assert 'anchor_model' not in load_checkpoint(tmp_path / 'plain' / 'checkpoints' / 'agent.pt')

@@ -611,7 +611,9 @@ def test_anchor_term_is_the_gaussian_kl_to_the_anchor_policy():
 
 
 @pytest.mark.unit
-def test_anchor_is_the_loaded_checkpoints_policy_and_holds_it_back(tmp_path):
+def test_the_anchor_is_the_evaluated_policy_at_the_switch_and_holds_it_back(tmp_path):
+    from curla_agent.online import OnlineAgent, OnlineConfig
+
     base = dataclasses.replace(TINY, action_distribution='linear', weight_init='orthogonal',
                                eval_ema=0.5, lr=1e-2)
     stage1 = PPOLearner(base)
@@ -623,10 +625,13 @@ def test_anchor_is_the_loaded_checkpoints_policy_and_holds_it_back(tmp_path):
     start = mean(stage1.eval_model)
 
     def stage2(coef):
-        learner = PPOLearner(dataclasses.replace(base, anchor_coef=coef))
-        learner.load(path)
-        train_throttle_bandit(learner, obs, target=0.9, updates=6)
-        return learner
+        agent = OnlineAgent(dataclasses.replace(base, anchor_coef=coef),
+                            OnlineConfig(measurement_scale=(1.0, 1.0)))
+        agent.load(path)
+        assert not agent.set_stage(1) and agent.learner.anchor_model is None
+        assert agent.set_stage(2) == (coef > 0) and not agent.set_stage(2)  # once
+        train_throttle_bandit(agent.learner, obs, target=0.9, updates=6)
+        return agent.learner
 
     free, anchored = stage2(0.0), stage2(20.0)
     assert free.anchor_model is None
@@ -634,9 +639,12 @@ def test_anchor_is_the_loaded_checkpoints_policy_and_holds_it_back(tmp_path):
     assert mean(anchored.anchor_model) == pytest.approx(start)
     moved_free, moved_anchored = mean(free.model) - start, mean(anchored.model) - start
     assert moved_free > 0.2 and moved_anchored < 0.5 * moved_free, (moved_free, moved_anchored)
-    # a checkpoint with an anchor restores it, not the policy it was saved with
-    again = PPOLearner(anchored.config)
+    # a checkpoint with an anchor restores it, not the policy it was saved with, and the
+    # stage it resumes in keeps it
+    again = OnlineAgent(anchored.config, OnlineConfig(measurement_scale=(1.0, 1.0)))
     again.load(anchored.save(tmp_path / 'stage2.pt'))
+    assert not again.set_stage(2)
+    again = again.learner
     assert mean(again.anchor_model) == pytest.approx(start)
     assert mean(again.model) == pytest.approx(mean(anchored.model))
     with pytest.raises(ConfigError, match='anchor_coef must be >= 0'):
@@ -657,6 +665,7 @@ def test_a_brake_added_to_a_trained_policy_changes_nothing_else(tmp_path):
                                 anchor_coef=1.0)
     braked = PPOLearner(three)
     braked.load(path)
+    braked.set_anchor()  # as the switch does (OnlineAgent.set_stage)
     x = torch.from_numpy(np.stack([obs, -obs, 0.5 * obs]))
     for old, new in ((trained.model, braked.model), (trained.eval_model, braked.eval_model)):
         torch.testing.assert_close(new.mean(x)[:, :2], old.mean(x), rtol=0, atol=0)

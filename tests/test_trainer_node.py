@@ -169,7 +169,7 @@ def test_two_workers_each_run_their_own_sim_and_share_the_curriculum(ros, tmp_pa
         ros.add(SimNode(context=ros.context, namespace=topics.worker_namespace(k, 2)))
     agent = ros.node('curla_agent')
     for name, value in (('mode', 'train'), ('eval_action', ''), ('eval_round', -1),
-                        ('idle_workers', '')):
+                        ('stage', 1), ('idle_workers', '')):
         agent.declare_parameter(name, value)
     rewards, modes, saves, idle = {0: [], 1: []}, [], [], []
     agent.add_on_set_parameters_callback(lambda params: (idle.extend(

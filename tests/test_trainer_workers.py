@@ -60,8 +60,8 @@ def _curriculum(eval_episodes=2):
 def test_the_agent_is_set_for_worker_0_only_and_told_each_new_round():
     cur = _curriculum()
     train0 = cur.next_episode(0)
-    assert agent_parameters(train0, 1, 2) == [('mode', 'train'), ('eval_action', '')]
-    assert agent_parameters(train0, 2, 2) == [('mode', 'train'), ('eval_action', '')]
+    first = [('mode', 'train'), ('eval_action', ''), ('stage', 1)]
+    assert agent_parameters(train0, 1, 2) == agent_parameters(train0, 2, 2) == first
     cur.begin(train0)
     train1 = cur.next_episode(1)
     assert train1.worker == 1 and agent_parameters(train1, 2, 2) == []

@@ -140,13 +140,13 @@ class PPOConfig:
     `best.pt`), so every evaluation sees the same policy. 0 = off: evaluation acts with the
     learned networks, as in the reference."""
     anchor_coef: float = 0.0
-    """> 0: the loss adds anchor_coef times the mean over a minibatch of KL(pi_anchor(.|s) ||
-    pi(.|s)) (summed over the action's components), with pi_anchor a frozen copy of the
-    policy a run started from: the evaluated policy (the moving average with `eval_ema`) of
-    the first checkpoint loaded that holds no anchor, e.g. a stage-1 run continued into
-    stage 2; later checkpoints keep the anchor. It pulls the policy back toward what it
-    was, on the states it now visits (not in the reference). A run started from scratch
-    has no anchor and no such term. 0 = off."""
+    """> 0: from the curriculum's stage 2 on, the loss adds anchor_coef times the mean over
+    a minibatch of KL(pi_anchor(.|s) || pi(.|s)) (summed over the action's components),
+    with pi_anchor a frozen copy of the policy at the start of stage 2: the evaluated
+    policy (the moving average with `eval_ema`) when the agent is first told of stage 2
+    (`OnlineAgent.set_stage`), e.g. at the switch, or at the resume of a stage-1 run
+    continued into stage 2. Checkpoints keep it. It pulls the policy back toward what
+    stage 1 learned, on the states it now visits (not in the reference). 0 = off."""
     sde_sample_freq: int = 0
     """0 = a fresh Gaussian noise every step (the reference). k >= 1: generalized
     state-dependent exploration (gSDE, Raffin, Kober and Stulp, CoRL 2021; SB3's `use_sde` with

@@ -79,10 +79,13 @@ class PPOLearner:
         if self.config.eval_ema > 0.0:
             self.eval_model = self._frozen(self.model)
         self.anchor_model: ActorCritic | None = None
-        """The frozen policy the loss's `anchor_coef` term pulls toward (set by `load` of a
-        checkpoint that holds none, or by `set_anchor`), else None."""
+        """The frozen policy the loss's `anchor_coef` term pulls toward (`set_anchor`, or a
+        checkpoint's), else None."""
         self.anchor_actions = self.config.action_dim
         """The action components the anchor term holds (the first ones)."""
+        self.trained_actions = self.config.action_dim
+        """The action components the policy has learned: fewer after `load` of a checkpoint
+        with fewer (`widen_policy_state`); what `set_anchor` holds by default."""
         self.model_box = (self.model.action_center.clone(),
                           self.model.action_half_range.clone())
         """The configured box's (center, half range): what a loaded checkpoint's is reset to."""
@@ -213,11 +216,11 @@ class PPOLearner:
     def set_anchor(self, actions: int | None = None) -> None:
         """Anchor the policy (`anchor_coef`) to the one evaluation acts with now.
 
-        `actions`: the anchor holds the first that many action components (default all),
-        e.g. those a checkpoint had before `widen_policy_state` added a brake.
+        `actions`: the anchor holds the first that many action components (default the
+        learned ones, `trained_actions`: not a brake that `widen_policy_state` added).
         """
         self.anchor_model = self.snapshot()
-        self.anchor_actions = self.config.action_dim if actions is None else int(actions)
+        self.anchor_actions = self.trained_actions if actions is None else int(actions)
 
     def _average(self) -> None:
         """Move the average: ema <- eval_ema * ema + (1 - eval_ema) * weights, each tensor."""
@@ -389,6 +392,7 @@ class PPOLearner:
         if (saved.get('sde_sample_freq', 0) > 0) != self.config.sde:  # log_std's shape
             wrong['sde_sample_freq'] = (saved.get('sde_sample_freq', 0), mine['sde_sample_freq'])
         saved_dims, dims = len(saved['action_low']), len(mine['action_low'])
+        self.trained_actions = min(saved_dims, dims)
         linear = (saved.get('action_distribution') == mine['action_distribution'] == 'linear'
                   and not self.config.sde)
         if linear and saved_dims <= dims:
@@ -414,8 +418,6 @@ class PPOLearner:
             self.anchor_model = self._frozen(self.model)
             self.anchor_model.load_state_dict(state['anchor_model'])
             self.anchor_actions = int(state.get('anchor_actions', dims))
-        elif self.config.anchor_coef > 0.0:
-            self.set_anchor(saved_dims)  # the run starts from this checkpoint's policy
         else:
             self.anchor_model = None
         for model in (self.model, self.eval_model, self.anchor_model):

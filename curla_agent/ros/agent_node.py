@@ -109,6 +109,10 @@ class AgentNodeParams:
     """With several workers: the evaluation round worker 0's EVAL belongs to (the trainer
     sets it with `mode`); a new value takes a new snapshot of the policy, as a round
     evaluates the policy of its start, also straight after another round."""
+    stage: int = 1
+    """The curriculum stage of worker 0's episode (the trainer sets it with `mode`): from 2
+    on, with `anchor_coef` > 0, the policy is anchored to the one stage 1 ended with
+    (`OnlineAgent.set_stage`)."""
 
     def __post_init__(self):
         coerce_fields(self)
@@ -370,6 +374,11 @@ class AgentNode(Node):
                     idle = parse_workers(param.value)
                 except ValueError as exc:
                     return SetParametersResult(successful=False, reason=str(exc))
+            elif param.name == 'stage':  # an integer (rclpy checks the type)
+                if self.agent.set_stage(param.value):
+                    self.get_logger().info(
+                        f'stage {param.value}: anchored to the policy stage 1 ended with '
+                        f'(anchor_coef {self.agent.ppo.anchor_coef:g})')
             elif param.name == 'eval_round':  # an integer (rclpy checks the type)
                 new_snapshot = param.value != self.get_parameter('eval_round').value
                 mode = mode or self.agent.mode

@@ -109,12 +109,13 @@ def agent_parameters(plan, workers: int, round_episodes: int) -> list[tuple[str,
     the others always train, so their episodes set nothing. With several workers worker 0
     also says its evaluation round (`eval_round`): a new one makes the agent take a new
     snapshot of the policy (a round evaluates the policy of its start, as WorkerLoop's
-    `new_snapshot`), also when worker 0 goes from one round straight into the next.
+    `new_snapshot`), also when worker 0 goes from one round straight into the next. The
+    curriculum `stage` lets the agent anchor its policy at the switch (`anchor_coef`).
     """
     if plan.worker != 0:
         return []
     params = [('mode', 'eval' if plan.evaluation else 'train'),
-              ('eval_action', plan.eval_action or '')]
+              ('eval_action', plan.eval_action or ''), ('stage', int(plan.stage))]
     if workers > 1 and plan.evaluation:
         params.append(('eval_round', int(plan.eval_index) // max(int(round_episodes), 1)))
     return params
