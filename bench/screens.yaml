@@ -241,7 +241,7 @@ sb3clip_ema_stack2_bound05_brake3_anchor1:
   # A brake of its own, added at the switch: the tuned preset's stage-1 policies
   # (sb3clip_ema_stack2_bound05) get a third action, whose positive part brakes
   # (`Control.from_action`), its mean starting at -0.5 whatever the state (about 11 % of
-  # samples brake a little, evaluation's E[clip(a)] does not brake at all), steer and
+  # samples brake a little; evaluation brakes by their average, 0.020), steer and
   # throttle as they were and anchored to stage 1 (anchor_coef 1 over those two). The
   # brake in the pedal's range (the earlier brake arms) made half the stage-1 samples at
   # low speed brake and the anchored runs crawled. 100k steps of stage 2, a collision

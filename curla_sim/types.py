@@ -37,6 +37,17 @@ class Control(NamedTuple):
             brake += max(float(action[2]), 0.0)
         return cls(steer, max(pedal, 0.0), brake)
 
+    @staticmethod
+    def acting_low(action_low) -> tuple[float, ...]:
+        """The lowest value of each action component that still changes the command.
+
+        Steer and pedal act over their whole box; a brake component (the third) brakes
+        with its positive part only, so anything below 0 is 0. The expected command of a
+        clipped Gaussian component is E[clip(a, acting_low, high)] (the agent's evaluation).
+        """
+        return tuple(float(lo) if k < 2 else max(float(lo), 0.0)
+                     for k, lo in enumerate(action_low))
+
     def sanitized(self) -> tuple['Control', bool]:
         """Clamp to the valid box; NaN/inf become 0. Returns (control, was_changed)."""
         values = []

@@ -672,11 +672,14 @@ def test_a_brake_added_to_a_trained_policy_changes_nothing_else(tmp_path):
         torch.testing.assert_close(new.mean(x)[:, 2], torch.full((3,), -1.0))  # the box's edge
         torch.testing.assert_close(new.value(x), old.value(x), rtol=0, atol=0)
     assert float(braked.model.std()[2]) == pytest.approx(three.initial_std)
-    # evaluation brakes with nothing: E[clip(a)] of the brake is below 0, read as no brake
+    # evaluation brakes as much as the samples do on average: E[max(a, 0)] for a mean at -1
+    # and sigma 0.4, sigma phi(2.5) - 1 (1 - Phi(2.5)) = 0.0008 (steer, throttle as before)
     act = braked.act(obs, deterministic=True)
     want = trained.act(obs, deterministic=True).action
     np.testing.assert_allclose(act.action[:2], want, rtol=1e-6)
-    assert act.action[2] < 0 and Control.from_action(act.action).brake == 0.0
+    assert act.action[2] == pytest.approx(0.4 * 0.017528 - 0.0062097, abs=2e-5)
+    assert Control.from_action(act.action).brake == pytest.approx(float(act.action[2]))
+    assert Control.acting_low((-1.0, -0.25, -0.5)) == (-1.0, -0.25, 0.0)
     assert Control.from_action([0.0, 0.4, 0.3]) == Control(0.0, 0.4, 0.3)
     # the anchor (the averaged policy) holds steer and throttle: moving the brake's mean
     # leaves its term as it was, moving the throttle's does not

@@ -15,6 +15,7 @@ from curla_agent.ppo.config import PPOConfig
 from curla_agent.ppo.policy import BETA_EPS, HALF_LOG_2PI, ActorCritic, sample_beta
 from curla_agent.ppo.update import Rollout, ppo_update
 from curla_sim.configtools import config_to_dict
+from curla_sim.types import Control
 
 # Config fields a checkpoint must agree on to be loaded: the tensor shapes, and what the
 # mean head's output means. Checkpoints from before a field existed count as its default.
@@ -96,6 +97,9 @@ class PPOLearner:
         self.n_updates = 0
         self.n_transitions = 0
         self._low_t = torch.tensor(self.config.action_low, dtype=torch.float32)
+        self._acting_low_t = torch.tensor(Control.acting_low(self.config.action_low),
+                                          dtype=torch.float32)
+        """Evaluation's lower edges: a brake's expectation is over what brakes."""
         self._high_t = torch.tensor(self.config.action_high, dtype=torch.float32)
         self._low = self._low_t.numpy()
         self._width = (self._high_t - self._low_t).numpy()
@@ -200,7 +204,9 @@ class PPOLearner:
             expected = self.config.eval_expected_action
         if expected:
             std = model.sde_std(hidden)[0] if model.sde else model.log_std.exp()
-            return expected_clipped_action(mean, std, self._low_t, self._high_t)
+            # E[clip(a)] of what the command reads: for a brake (its positive part) the
+            # average braking of the training samples, not its clipped mean's sign
+            return expected_clipped_action(mean, std, self._acting_low_t, self._high_t)
         return torch.clamp(mean, self._low_t, self._high_t)
 
     def snapshot(self) -> ActorCritic:
