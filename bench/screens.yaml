@@ -251,3 +251,13 @@ sb3clip_ema_stack2_bound05_brake3_anchor1:
                 max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2, anchor_coef: 1.0,
                 action_low: [-1.0, 0.0, -0.5], action_high: [1.0, 1.0, 1.0]}
   curla_trainer: {end_on_collision: true}
+sb3clip_ema_stack2_bound05_brake3_anchor1_long:
+  # sb3clip_ema_stack2_bound05_brake3_anchor1 for 150k more steps of stage 2, the same
+  # settings (the anchor its checkpoint holds): with the lap kept, does more traffic lower
+  # the collisions? `--continue-from sb3clip_ema_stack2_bound05_brake3_anchor1
+  # --total-steps 400000`.
+  curla_sim: {use_brake: true}
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.5,
+                max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2, anchor_coef: 1.0,
+                action_low: [-1.0, 0.0, -0.5], action_high: [1.0, 1.0, 1.0]}
+  curla_trainer: {end_on_collision: true}
