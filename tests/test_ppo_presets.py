@@ -28,7 +28,7 @@ def test_tuned_sets_only_the_agent_options_it_names(tmp_path):
     changed = {k: v for k, v in tuned.items() if default.get(k) != v}
     assert changed == {'action_distribution': 'linear', 'weight_init': 'orthogonal',
                        'bound_coef': 0.5, 'max_grad_norm': 0.5, 'eval_ema': 0.99,
-                       'obs_stack': 2}
+                       'obs_stack': 2, 'anchor_coef': 1.0}
     # Every value is a valid PPO option.
     PPOConfig(**{k: tuned[k] for k in changed})
     # The trainer's parameters are the preset's business no more than the run's.

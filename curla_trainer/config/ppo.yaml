@@ -28,6 +28,13 @@ tuned:
   # laps after the first 3-lap one in 2 of 3 seeds (60.0 and 55.6 km/h); without it 0 of 3
   # (each fell to 1.27 laps once, or drove 52 km/h). The third seed parked late (26 km/h).
   obs_stack: 2
+  # From the curriculum's switch on, the loss holds the policy near the one stage 1 ended
+  # with (KL, sixteenth session, 3 seeds of this preset's stage 1 into 100k steps of
+  # traffic at the full rate, a collision ending the episode): the last checkpoint drove
+  # the empty training lap 3 laps in 3 of 3 seeds (58, 57, 54 km/h) where without it in 0
+  # of 3 (1.29, 0.26, 1.28 laps), whose training episodes ended off the lane more and more.
+  # Stage 1 is unchanged (there is no anchor before the switch).
+  anchor_coef: 1.0
   # Not adopted: the learning rate annealed to 0 over the budget (`lr_anneal_steps`, screen
   # sb3clipanneal): the last checkpoint drove 3 laps in 2 of 3 seeds, the third fell back
   # to 0.26 laps after a 3-lap evaluation at 17k steps.
