@@ -115,9 +115,9 @@ def rollouts(monkeypatch):
     seen = []
     real = learner_module.ppo_update
 
-    def capture(model, optimizer, rollout, config, generator):
+    def capture(model, optimizer, rollout, config, generator, *anchor):
         seen.append(rollout)
-        return real(model, optimizer, rollout, config, generator)
+        return real(model, optimizer, rollout, config, generator, *anchor)
 
     monkeypatch.setattr(learner_module, 'ppo_update', capture)
     return seen

@@ -209,14 +209,15 @@ def test_the_tuned_arm_is_the_tuned_preset_the_study_ran(tmp_path):
     params = study.study_params('curla', 1, 2000, tmp_path / 'run', 'tuned')
     agent = params['curla_agent']['ros__parameters']
     preset = launch.ppo_presets()['tuned']
-    # The preset has gained eval_ema and obs_stack, and a larger bound_coef, since the
-    # study's runs; the arm keeps what they ran.
-    later = ('eval_ema', 'obs_stack', 'bound_coef')
+    # The preset has gained eval_ema, obs_stack and anchor_coef, and a larger bound_coef,
+    # since the study's runs; the arm keeps what they ran.
+    later = ('eval_ema', 'obs_stack', 'bound_coef', 'anchor_coef')
     ran = {k: v for k, v in preset.items() if k not in later}
     assert ran and {k: agent[k] for k in ran} == ran
     assert agent.get('eval_ema', 0.0) == 0.0 and preset['eval_ema'] == 0.99
     assert agent.get('obs_stack', 1) == 1 and preset['obs_stack'] == 2
     assert agent['bound_coef'] == 0.1 and preset['bound_coef'] == 0.5
+    assert agent.get('anchor_coef', 0.0) == 0.0 and preset['anchor_coef'] == 1.0
     # An arm's own overrides come after the preset's.
     arms = tmp_path / 'arms.yaml'
     arms.write_text('t:\n  ppo: tuned\n  curla_agent:\n    max_grad_norm: 1.0\n')

@@ -6,7 +6,7 @@
 paper: {}                 # the paper's settings: curla.yaml as it is
 tuned:
   # The learning work's PPO as the study ran it (the `tuned` preset of the ninth session;
-  # the preset has gained eval_ema and obs_stack since, and bound_coef 0.5 for 0.1, which the
-  # study's runs did not have).
+  # the preset has gained eval_ema, obs_stack and anchor_coef since, and bound_coef 0.5 for
+  # 0.1, which the study's runs did not have).
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.1,
                 max_grad_norm: 0.5}
