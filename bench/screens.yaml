@@ -261,3 +261,9 @@ sb3clip_ema_stack2_bound05_brake3_anchor1_long:
                 max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2, anchor_coef: 1.0,
                 action_low: [-1.0, 0.0, -0.5], action_high: [1.0, 1.0, 1.0]}
   curla_trainer: {end_on_collision: true}
+sb3clip_ema_stack2_bound05_anchor03_nobrake:
+  # sb3clip_ema_stack2_bound05_anchor1_nobrake with a weaker anchor (0.3): anchor 1 kept the
+  # lap in 3 of 3 seeds and learned nothing of the cars; does less of a pull leave room to?
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.5,
+                max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2, anchor_coef: 0.3}
+  curla_trainer: {end_on_collision: true}
