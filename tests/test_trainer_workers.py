@@ -5,6 +5,7 @@ import pytest
 from curla_trainer.curriculum import Curriculum, CurriculumConfig
 from curla_trainer.ros.trainer_workers import (
     PROBE_EVERY_S,
+    RECORDER_NODE,
     Checkpoints,
     Notice,
     Phase,
@@ -12,6 +13,7 @@ from curla_trainer.ros.trainer_workers import (
     Watch,
     agent_parameters,
     idle_workers,
+    missing_end,
     probe_due,
     recorder_readers,
     sim_parameters,
@@ -48,6 +50,31 @@ def test_a_recorder_is_ready_with_its_readers_of_every_workers_topics():
     assert two[0] == ('/trainer/episode', 1) and len(two) == 7
     assert ('/w1/odom', 1) in two and ('/w0/trainer/reward', 2) in two
     assert ('/w1/camera/image_raw', 2) in two
+
+
+def test_a_worker_is_not_ready_while_only_the_recorder_reads_its_lockstep_topics():
+    w1 = worker_names(1, 2)
+    chain = {('/w1/camera/image_raw', 'subscribers'): ['curla_encoder'],
+             ('/w1/vae/latent', 'publishers'): ['curla_encoder'],
+             ('/w1/vae/latent', 'subscribers'): ['curla_agent'],
+             ('/w1/vehicle/status', 'subscribers'): ['curla_trainer', 'curla_agent'],
+             ('/w1/vehicle/control', 'subscribers'): ['curla_sim'],
+             ('/w1/vehicle/control', 'publishers'): ['curla_agent'],
+             ('/w1/trainer/reward', 'subscribers'): ['curla_agent']}
+    assert missing_end(w1, lambda topic, kind: chain[topic, kind]) is None
+    # the recorder reads every one of them, the agent not yet: not ready
+    recorder_only = {key: ([RECORDER_NODE] + [n for n in nodes if n != 'curla_agent'])
+                     for key, nodes in chain.items()}
+    assert missing_end(w1, lambda topic, kind: recorder_only[topic, kind]) == (
+        'subscribers of /w1/vae/latent')
+    no_encoder = {**chain, ('/w1/camera/image_raw', 'subscribers'): [RECORDER_NODE]}
+    assert missing_end(w1, lambda topic, kind: no_encoder[topic, kind]) == (
+        'subscribers of /w1/camera/image_raw')
+    # the status needs both the trainer and the agent
+    one_status = {**chain, ('/w1/vehicle/status', 'subscribers'): ['curla_trainer',
+                                                                   RECORDER_NODE]}
+    assert missing_end(w1, lambda topic, kind: one_status[topic, kind]) == (
+        'subscribers of /w1/vehicle/status')
 
 
 def _curriculum(eval_episodes=2):

@@ -95,6 +95,7 @@ from curla_trainer.ros.trainer_workers import (
     Watch,
     agent_parameters,
     idle_workers,
+    missing_end,
     probe_due,
     recorder_readers,
     sim_parameters,
@@ -497,16 +498,16 @@ class TrainerNode(Node):
 
     def _worker_ready(self, k: int) -> bool:
         """Worker k's sim services are up and its lockstep topics have both ends."""
-        n = self.slots[k].names
         return (self._resets[k].service_is_ready()
                 and self._sim_params[k].services_are_ready()
                 and self._pub_rewards[k].get_subscription_count() >= 1
-                and self.count_subscribers(n.image) >= 1
-                and self.count_publishers(n.latent) >= 1
-                and self.count_subscribers(n.latent) >= 1
-                and self.count_subscribers(n.status) >= 2
-                and self.count_subscribers(n.control) >= 1
-                and self.count_publishers(n.control) >= 1)
+                and missing_end(self.slots[k].names, self._endpoint_nodes) is None)
+
+    def _endpoint_nodes(self, topic: str, kind: str) -> list[str]:
+        """The node names of `topic`'s 'publishers' or 'subscribers' in the graph."""
+        infos = (self.get_publishers_info_by_topic if kind == 'publishers'
+                 else self.get_subscriptions_info_by_topic)(topic)
+        return [info.node_name for info in infos]
 
     def _say_waiting(self, now: float) -> None:
         """Before the first episode: say which workers are not there yet (every 10 s).

@@ -92,6 +92,33 @@ def recorder_readers(workers) -> list[tuple[str, int]]:
 
 RECORDER_NODE = 'curla_recorder'
 """The recorder node's name (curla_trainer.ros.recorder_node)."""
+
+
+def lockstep_ends(names: WorkerNames) -> list[tuple[str, str, int]]:
+    """(topic, 'publishers' or 'subscribers', how many) one worker's lockstep needs.
+
+    The ends of the chain, the recorder not counted: the encoder reads the image and
+    writes the latent, the agent reads the latent and the reward and writes the control,
+    the sim reads the control, the trainer and the agent read the status.
+    """
+    return [(names.image, 'subscribers', 1), (names.latent, 'publishers', 1),
+            (names.latent, 'subscribers', 1), (names.status, 'subscribers', 2),
+            (names.control, 'subscribers', 1), (names.control, 'publishers', 1),
+            (names.reward, 'subscribers', 1)]
+
+
+def missing_end(names: WorkerNames, endpoints) -> str | None:
+    """The first end of worker `names`' lockstep not in the graph yet, or None.
+
+    `endpoints(topic, kind)` gives the node names of the topic's publishers or subscribers
+    (`kind` as in `lockstep_ends`). The recorder's do not count: with a bag it reads the
+    image, the latent, the control and the reward too, so counting it let a run start
+    before the encoder or the agent listened, and step 0 went unanswered.
+    """
+    for topic, kind, wanted in lockstep_ends(names):
+        if sum(node != RECORDER_NODE for node in endpoints(topic, kind)) < wanted:
+            return f'{kind} of {topic}'
+    return None
 ENCODER_NODE = 'curla_encoder'
 """A worker's encoder node's name (its sim's is the trainer's `sim_node`)."""
 
