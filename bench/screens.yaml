@@ -267,3 +267,15 @@ sb3clip_ema_stack2_bound05_anchor03_nobrake:
   curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.5,
                 max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2, anchor_coef: 0.3}
   curla_trainer: {end_on_collision: true}
+sb3clip_ema_stack2_bound05_brake3_anchor1_range:
+  # sb3clip_ema_stack2_bound05_brake3_anchor1 with the range sensor (`range_sensor`: the
+  # gap to the car ahead in the lane, to 60 m, and the closing speed, as two more
+  # measurements). The stage-1 policy loads blind to them (zero input weights), so stage
+  # 2 starts from the same driving; the brake of its own then has a cue the encoder gives
+  # only from 20-30 m. `--continue-from sb3clip_ema_stack2_bound05 --total-steps 250000`.
+  curla_sim: {use_brake: true}
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.5,
+                max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2, anchor_coef: 1.0,
+                action_low: [-1.0, 0.0, -0.5], action_high: [1.0, 1.0, 1.0],
+                range_sensor: true}
+  curla_trainer: {end_on_collision: true}

@@ -32,7 +32,7 @@ from curla_agent.ppo.checkpoint import load_checkpoint, save_checkpoint
 from curla_agent.ppo.config import PPOConfig
 from curla_agent.ppo.learner import PPOLearner
 from curla_sim.configtools import coerce_fields, config_from_dict, parse_enum
-from curla_sim.types import V_MAX_KMH
+from curla_sim.types import MEASUREMENT_NAMES, RANGE_M, RANGE_NAMES, V_MAX_KMH
 
 POLICY_FORMAT = 'curla_agent.policy/1'
 """A shipped policy: the acting networks' weights (float16) and the settings they need."""
@@ -45,6 +45,8 @@ EVAL_ACTIONS = ('expected', 'mean')
 """Evaluation actions: E[clip(a)] (ours, the default) or clip(mean) (the paper's greedy)."""
 
 V_MAX_MPS = V_MAX_KMH / 3.6
+CLOSING_SCALE_MPS = 10.0
+"""The range sensor's closing speed is fed to the policy over this, its gap over RANGE_M."""
 """v_max of the speed reward (eqs 7-8) in m/s: the speed measurement's scale."""
 
 
@@ -87,7 +89,8 @@ def agent_params_defaults() -> dict:
     """The learning parameters of the `curla_agent` section of curla.yaml, with defaults."""
     ppo, online = PPOConfig(), OnlineConfig()
     return {**{n: getattr(ppo, n) for n in PPO_PARAMS},
-            'speed_scale': online.measurement_scale[2], 'normalize_obs': online.normalize_obs}
+            'speed_scale': online.measurement_scale[2], 'normalize_obs': online.normalize_obs,
+            'range_sensor': False}
 
 
 def agent_configs(p: dict) -> tuple[PPOConfig, OnlineConfig]:
@@ -97,9 +100,15 @@ def agent_configs(p: dict) -> tuple[PPOConfig, OnlineConfig]:
     are ignored, so a whole `curla_agent` params section can be passed.
     """
     p = {**agent_params_defaults(), **p}
-    ppo = PPOConfig(**{n: p[n] for n in PPO_PARAMS})
-    online = OnlineConfig(measurement_scale=(1.0, 1.0, float(p['speed_scale'])),
-                          normalize_obs=bool(p['normalize_obs']))
+    ranged = p['range_sensor']
+    if not isinstance(ranged, bool):
+        raise ConfigError(f'range_sensor must be true or false, got {ranged!r}')
+    scale = (1.0, 1.0, float(p['speed_scale']))
+    if ranged:  # the gap to the car ahead and the closing speed, after the three
+        scale += (1.0 / RANGE_M, 1.0 / CLOSING_SCALE_MPS)
+    ppo = PPOConfig(**{n: p[n] for n in PPO_PARAMS},
+                    n_measurements=len(MEASUREMENT_NAMES) + len(RANGE_NAMES) * ranged)
+    online = OnlineConfig(measurement_scale=scale, normalize_obs=bool(p['normalize_obs']))
     return ppo, online
 
 

@@ -103,6 +103,20 @@ class TrafficModel:
         lead_v[has] = others_v[idx[has]]
         return gap, lead_v
 
+    def ahead_of(self, ego_s: float, ego_lane: int) -> tuple[float, float]:
+        """(bumper-to-bumper gap m, speed m/s) of the nearest car ahead of the ego in its lane.
+
+        (inf, 0.0) without one. A car whose centre is less than half a car length behind the
+        ego's counts as ahead with gap 0 (alongside: in contact or about to be).
+        """
+        in_lane = self.lane == ego_lane
+        if not in_lane.any():
+            return float('inf'), 0.0
+        half = 0.5 * self.cfg.car_length
+        rel = np.where(in_lane, (self.s - ego_s + half) % self.length - half, np.inf)
+        i = int(np.argmin(rel))
+        return max(float(rel[i]) - self.cfg.car_length, 0.0), float(self.v[i])
+
     def step(self, dt: float, ego_s: float, ego_lane: int | None, ego_v: float) -> None:
         """Advance every car by dt with IDM (semi-implicit Euler, speeds kept >= 0)."""
         if not self.count:

@@ -8,6 +8,21 @@ import numpy as np
 
 # Order of the measurement vector the agent sees (paper section 3.1: throttle, steer, speed).
 MEASUREMENT_NAMES = ('steer', 'throttle', 'speed_mps')
+RANGE_NAMES = ('gap_m', 'closing_mps')
+"""The range sensor's two measurements, after MEASUREMENT_NAMES when the agent uses it."""
+RANGE_M = 60.0
+"""The range sensor's reach, m: a car further ahead reads as none (gap RANGE_M, closing 0)."""
+
+
+def measurement_names(n: int) -> tuple[str, ...]:
+    """The names of an agent's `n` measurements: 3 without the range sensor, 5 with it."""
+    if n == len(MEASUREMENT_NAMES):
+        return MEASUREMENT_NAMES
+    if n == len(MEASUREMENT_NAMES) + len(RANGE_NAMES):
+        return MEASUREMENT_NAMES + RANGE_NAMES
+    raise ValueError(f'an agent has {len(MEASUREMENT_NAMES)} measurements, or '
+                     f'{len(MEASUREMENT_NAMES) + len(RANGE_NAMES)} with the range sensor; '
+                     f'got {n}')
 
 V_MAX_KMH = 105.0
 """v_max of the paper's speed rewards (eqs 7-8), km/h: the trainer's reward default and the
@@ -108,15 +123,21 @@ class VehicleStatus:
     """World yaw, rad."""
     brake: float = 0.0
     """Applied brake command in [0, 1] (0 unless SimConfig.use_brake)."""
+    gap_m: float = RANGE_M
+    """The range sensor: bumper-to-bumper gap to the nearest traffic car ahead in the ego's
+    episode lane, m, capped at RANGE_M (RANGE_M: none in range)."""
+    closing_mps: float = 0.0
+    """The range sensor: the ego's speed minus that car's, m/s (0 with none in range)."""
 
     @property
     def speed_kmh(self) -> float:
         """Speed in km/h, the unit of the paper's rewards."""
         return self.speed_mps * 3.6
 
-    def measurements(self) -> np.ndarray:
-        """The agent's measurement vector in MEASUREMENT_NAMES order."""
-        return np.array([self.steer, self.throttle, self.speed_mps], dtype=np.float32)
+    def measurements(self, n: int = len(MEASUREMENT_NAMES)) -> np.ndarray:
+        """The agent's `n` measurements in `measurement_names(n)` order."""
+        return np.array([getattr(self, name) for name in measurement_names(n)],
+                        dtype=np.float32)
 
     def as_dict(self) -> dict[str, float]:
         """All fields plus speed_kmh as floats (the status message and `info`)."""

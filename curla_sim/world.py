@@ -23,7 +23,7 @@ from curla_sim.scene import build_scene
 from curla_sim.track import LapCounter, get_track, heading_error
 from curla_sim.traffic import TrafficModel
 from curla_sim.traffic_sync import TrafficSync
-from curla_sim.types import Control, EpisodeConfig, StepResult, VehicleStatus
+from curla_sim.types import RANGE_M, Control, EpisodeConfig, StepResult, VehicleStatus
 
 # CameraConfig and SegClass are part of this module's API (other packages import them here).
 __all__ = ['CameraConfig', 'SegClass', 'SimConfig', 'World']
@@ -176,12 +176,16 @@ class World:
         moving = math.hypot(ego.vx, ego.vy) > 0.5
         direction = math.atan2(ego.vy, ego.vx) if moving else ego.yaw
         laps = self._laps.update(ego.s)
+        gap, lead_v = self._traffic.ahead_of(ego.s, self._episode_cfg.lane)
+        in_range = gap < RANGE_M
         status = VehicleStatus(
             steer=self._steer, throttle=self._control.throttle, speed_mps=ego.speed,
             d=ego.lateral - self.track.lane_offset(self._episode_cfg.lane),
             alpha=heading_error(direction, lane_heading), progress=ego.s, laps=laps,
             collision_intensity=intensity, collision_other=other,
             x=ego.x, y=ego.y, yaw=ego.yaw, brake=self._control.brake,
+            gap_m=gap if in_range else RANGE_M,
+            closing_mps=ego.speed - lead_v if in_range else 0.0,
         )
         image, seg = self._cameras.dashboard(ego.x, ego.y, ego.yaw)
         return StepResult(

@@ -49,8 +49,9 @@ def run_episode(world: World, encoder, agent, core: TrainerCore,
         latent = encoder(res.image)
         status = res.status_values(world.episode, plan.evaluation)
         decision = core.on_step(status, res.sim_time_ns)
-        action = agent.on_step(latent, res.status.measurements(), decision.reward,
-                               decision.done, res.step, truncated=decision.truncated).action
+        measurements = res.status.measurements(agent.ppo.n_measurements)
+        action = agent.on_step(latent, measurements, decision.reward, decision.done, res.step,
+                               truncated=decision.truncated).action
         states += 1
         if decision.done:
             return decision.record, states
@@ -159,9 +160,9 @@ class WorkerLoop:
         latent = self.encoder(res.image)
         status = res.status_values(slot.world.episode, slot.plan.evaluation)
         decision = self.core.on_step(status, res.sim_time_ns, worker=k)
-        outcome = self.agent.on_step(latent, res.status.measurements(), decision.reward,
-                                     decision.done, res.step, truncated=decision.truncated,
-                                     worker=k)
+        measurements = res.status.measurements(self.agent.ppo.n_measurements)
+        outcome = self.agent.on_step(latent, measurements, decision.reward, decision.done,
+                                     res.step, truncated=decision.truncated, worker=k)
         self.states += 1
         slot.states += 1
         self._release(outcome.released)

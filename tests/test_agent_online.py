@@ -493,3 +493,41 @@ def test_a_linear_checkpoint_loads_into_a_wider_action_box_and_a_tanh_mapped_one
     with pytest.raises(CheckpointError, match='action_low'):  # fewer actions: never
         PPOLearner(dataclasses.replace(TINY, action_distribution='linear')).load(
             tmp_path / 'three.pt')
+
+
+@pytest.mark.unit
+def test_the_range_sensor_adds_two_measurements_and_a_stage1_policy_loads_blind_to_them(
+        tmp_path):
+    from curla_agent.online import CLOSING_SCALE_MPS, agent_configs
+    from curla_agent.ppo import PPOLearner
+    from curla_sim.types import RANGE_M
+
+    ppo, online = agent_configs({'range_sensor': True, 'obs_stack': 2})
+    assert ppo.n_measurements == 5 and ppo.obs_dim == 2 * (ppo.z_dim + 5)
+    assert online.measurement_scale[3:] == (1.0 / RANGE_M, 1.0 / CLOSING_SCALE_MPS)
+    assert agent_configs({})[0].n_measurements == 3
+    with pytest.raises(ConfigError, match='range_sensor'):
+        agent_configs({'range_sensor': 'yes'})
+
+    blind = dataclasses.replace(TINY, obs_stack=2, action_distribution='linear')
+    trained = PPOLearner(blind)
+    trained.save(tmp_path / 'stage1.pt')
+    ranged = PPOLearner(dataclasses.replace(blind, n_measurements=5))
+    ranged.load(tmp_path / 'stage1.pt')
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        frames = [rng.normal(size=7).astype(np.float32) for _ in range(2)]
+        ranges = [rng.normal(size=2).astype(np.float32) for _ in range(2)]
+        old = np.concatenate(frames)  # newest first, (latent, measurements) each
+        new = np.concatenate([np.concatenate([f, r]) for f, r in zip(frames, ranges,
+                                                                       strict=True)])
+        # whatever the range reads, the policy and value are the stage-1 ones
+        assert ranged.value(new) == pytest.approx(trained.value(old), abs=1e-6)
+        np.testing.assert_allclose(ranged.act(new, deterministic=True).action,
+                                   trained.act(old, deterministic=True).action, atol=1e-6)
+    weight = ranged.model.pi_body[0].weight.detach().numpy()
+    assert not weight[:, [7, 8, 16, 17]].any() and weight[:, [0, 6, 9, 15]].all()
+    # fewer measurements than saved: never
+    ranged.save(tmp_path / 'ranged.pt')
+    with pytest.raises(CheckpointError, match='n_measurements'):
+        PPOLearner(blind).load(tmp_path / 'ranged.pt')

@@ -213,3 +213,29 @@ def test_composed_nodes_run_the_same_episodes_as_a_process_each(params_file, tmp
     assert 'nodes composed' in out.stdout
     # the trainer's progress lines reach the terminal from the composed process too
     assert re.search(r'episode +3 \[train\]', out.stdout), out.stdout
+
+
+def test_the_range_sensor_reaches_the_agent_node_as_it_does_the_in_process_loop(
+        params_file, tmp_path):
+    # `range_sensor`: the agent reads gap_m and closing_mps from the sim's status, 5
+    # measurements; episodes 2 and 3 are among the cars of stage 2. The graph's episodes
+    # equal the in-process loop's field for field.
+    params = yaml.safe_load(params_file.read_text())
+    params['curla_agent']['ros__parameters']['range_sensor'] = True
+    (tmp_path / 'params.yaml').write_text(yaml.safe_dump(params))
+    common = ['--params', 'params.yaml', '--runs-dir', 'runs', '--no-bag',
+              '--max-episode-steps', '60', '--switch-episode', '2', '--eval-every', '2',
+              '--episodes', '3']
+    from curla_trainer.bag.analyze import compare_records
+    from curla_trainer.metrics import read_records
+
+    runs = {}
+    for name, extra in (('inprocess', ['--in-process']), ('graph', [])):
+        out = _curla('train', '--run', name, *common, *extra, cwd=tmp_path)
+        assert out.returncode == 0, out.stdout + out.stderr
+        runs[name] = read_records(tmp_path / 'runs' / name / 'metrics.csv')
+    assert len(runs['graph']) == 4 and runs['graph'][3].traffic == 20
+    for a, b in zip(runs['inprocess'], runs['graph'], strict=True):
+        assert compare_records(a, b) == {}
+    agent_log = (tmp_path / 'runs' / 'graph' / 'logs' / 'curla_agent.log').read_text()
+    assert 'dropped nothing' in agent_log, agent_log

@@ -8,7 +8,7 @@ import pytest
 import curla_sim
 from curla_sim.driver import ScriptedDriver
 from curla_sim.errors import ConfigError
-from curla_sim.types import Control, EpisodeConfig
+from curla_sim.types import RANGE_M, Control, EpisodeConfig
 from curla_sim.vehicle import PlanarState, VehicleConfig, drive_force, planar_force, steer_limit
 from curla_sim.world import SegClass, SimConfig, World
 
@@ -158,6 +158,48 @@ def test_rear_ending_a_stopped_car_reports_its_impulse_and_id(world):
     # change is the step's drive force and drag, tens of N over 0.05 s against ~9000 N s.
     dp = world.config.vehicle.mass * abs(v_before - res.status.speed_mps)
     assert res.status.collision_intensity == pytest.approx(dp, rel=0.005)
+
+
+def test_the_range_sensor_reads_the_gap_and_closing_speed_to_the_car_ahead(world):
+    res = world.reset(EpisodeConfig(traffic=2, seed=0))
+    start = res.status.progress
+    world.place_car(0, start + 30.0, lane=0, speed_mps=5.0)
+    world.place_car(1, start + 200.0, lane=0, speed_mps=5.0)
+    drv = ScriptedDriver(world.track, target_kmh=40.0)
+    readings = []
+    for _ in range(300):
+        res = world.step(drv.act(res.status))
+        st = res.status
+        readings.append((st.gap_m, st.closing_mps, st.speed_mps, st.collision_intensity))
+        if st.collision_intensity > 0:
+            break
+    car_length = world.config.traffic_model.car_length
+    gap0, closing0, v0, _ = readings[0]
+    # bumper to bumper: 30 m between centres less a car length (give or take one step's drive)
+    assert gap0 == pytest.approx(30.0 - car_length, abs=0.5)
+    assert closing0 == pytest.approx(v0 - 5.0, abs=0.05)
+    gaps = [r[0] for r in readings]
+    assert gaps[-1] < 1.0 and readings[-1][3] > 0  # closed in to contact
+    # the gap changes by the closing speed: slower than the car at first, then closing in
+    dt = world.config.control_period
+    for before, after in zip(readings[:-2], readings[1:-1], strict=True):
+        assert after[0] - before[0] == pytest.approx(-after[1] * dt, abs=0.02)
+    assert max(gaps) > gap0 + 1.0 and min(r[1] for r in readings) < 0 < readings[-2][1]
+    # the measurement vector with the sensor: (steer, throttle, speed, gap, closing)
+    assert res.status.measurements(5)[3:].tolist() == pytest.approx(
+        [res.status.gap_m, res.status.closing_mps])
+    assert res.status.measurements().shape == (3,)
+
+
+def test_the_range_sensor_reads_no_car_out_of_reach_or_in_another_lane(world):
+    res = world.reset(EpisodeConfig(traffic=2, seed=0))
+    start = res.status.progress
+    world.place_car(0, start + RANGE_M + 10.0, lane=0, speed_mps=5.0)
+    world.place_car(1, start + 20.0, lane=1, speed_mps=5.0)
+    res = world.step(Control(0.0, 0.5))
+    assert (res.status.gap_m, res.status.closing_mps) == (RANGE_M, 0.0)
+    assert (world.reset(EpisodeConfig()).status.gap_m,
+            world.step(Control()).status.closing_mps) == (RANGE_M, 0.0)
 
 
 def test_place_car_refuses_a_car_lane_or_place_that_is_not_there(world):

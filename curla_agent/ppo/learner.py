@@ -401,6 +401,11 @@ class PPOLearner:
         self.trained_actions = min(saved_dims, dims)
         linear = (saved.get('action_distribution') == mine['action_distribution'] == 'linear'
                   and not self.config.sde)
+        saved_measurements = int(saved.get('n_measurements', mine['n_measurements']))
+        if saved_measurements < mine['n_measurements']:
+            # Measurements added after the saved ones (the range sensor for a stage-1
+            # policy) get zero input weights: `widen_policy_inputs`.
+            wrong.pop('n_measurements', None)
         if linear and saved_dims <= dims:
             # The linear mean is in action units and unbounded: the box only clips what the
             # env gets (and sets the bound loss), so it may change, e.g. a brake for traffic,
@@ -413,7 +418,11 @@ class PPOLearner:
                 + ', '.join(f'{k}={v[0]} vs {v[1]}' for k, v in wrong.items())
             )
 
+        widened = saved_dims < dims or saved_measurements < self.config.n_measurements
+
         def policy(part: dict) -> dict:
+            if saved_measurements < self.config.n_measurements:
+                part = widen_policy_inputs(part, saved_measurements, self.config)
             return widen_policy_state(part, self.config) if saved_dims < dims else part
 
         self.model.load_state_dict(policy(state['model']))
@@ -422,7 +431,7 @@ class PPOLearner:
             self.eval_model.load_state_dict(policy(state.get('eval_model', state['model'])))
         if 'anchor_model' in state:
             self.anchor_model = self._frozen(self.model)
-            self.anchor_model.load_state_dict(state['anchor_model'])
+            self.anchor_model.load_state_dict(policy(state['anchor_model']))
             self.anchor_actions = int(state.get('anchor_actions', dims))
         else:
             self.anchor_model = None
@@ -432,7 +441,7 @@ class PPOLearner:
                 model.action_half_range.copy_(self.model_box[1])
         optimizer = per_parameter_optimizer_state(state['optimizer'],
                                                   list(self.model.parameters()))
-        if saved_dims < dims:  # fresh moments for the widened tensors
+        if widened:  # fresh moments for the widened tensors
             shapes = [p.shape for p in self.model.parameters()]
             optimizer = {**optimizer, 'state': {
                 i: v for i, v in optimizer['state'].items()
@@ -495,6 +504,30 @@ def widen_policy_state(model_state: dict, config: PPOConfig) -> dict:
     low = torch.tensor(config.action_low, dtype=torch.float32)
     high = torch.tensor(config.action_high, dtype=torch.float32)
     state['action_center'], state['action_half_range'] = (high + low) / 2, (high - low) / 2
+    return state
+
+
+def widen_policy_inputs(model_state: dict, saved_measurements: int,
+                        config: PPOConfig) -> dict:
+    """A policy's weights for observations with measurements added after its own.
+
+    Each stacked frame is (latent, measurements); the added measurements of every frame get
+    zero weights in the first layers of the policy and the value function, so both compute
+    what they did whatever the new inputs read (the range sensor added to a stage-1 policy
+    that never needed it). The rest is untouched.
+    """
+    state = dict(model_state)
+    old_frame = config.z_dim + saved_measurements
+    new_frame = config.z_dim + config.n_measurements
+    kept = [f * new_frame + j for f in range(config.obs_stack) for j in range(old_frame)]
+    for name in ('pi_body.0.weight', 'vf_body.0.weight'):
+        weight = state[name]
+        if weight.shape[1] != old_frame * config.obs_stack:
+            raise CheckpointError(f'{name} has {weight.shape[1]} inputs; '
+                                  f'{old_frame * config.obs_stack} expected')
+        wide = weight.new_zeros(weight.shape[0], new_frame * config.obs_stack)
+        wide[:, kept] = weight
+        state[name] = wide
     return state
 
 

@@ -56,13 +56,13 @@ from curla_sim.ros.drops import DropCounter, Rejected, reward_values, status_val
 from curla_sim.ros.join import StampJoin
 from curla_sim.ros.params import config_from_node, declare_config
 from curla_sim.ros.topics import parse_workers
+from curla_sim.types import measurement_names
 
-MEASUREMENTS = ('steer', 'throttle', 'speed_mps')
 CHECKPOINT_NAME = 'agent.pt'
 JOIN_CAPACITY = 64
 """Pending stamps the join keeps (a flood of foreign stamps evicts the newest first)."""
-FIXED_PARAMS = PPO_PARAMS + ('speed_scale', 'normalize_obs', 'policy_file', 'load_on_start',
-                             'workers')
+FIXED_PARAMS = PPO_PARAMS + ('speed_scale', 'normalize_obs', 'range_sensor', 'policy_file',
+                             'load_on_start', 'workers')
 """Parameters that only act when the agent is built."""
 
 
@@ -89,6 +89,9 @@ class AgentNodeParams:
     """Multiplier of the speed measurement (m/s) in the policy input: 1 / v_max."""
     normalize_obs: bool = OnlineConfig.normalize_obs
     """Normalise observations by running statistics (OnlineConfig.normalize_obs)."""
+    range_sensor: bool = False
+    """Also feed the policy the status's range sensor (gap_m and closing_mps: the car ahead
+    in the lane), 5 measurements for 3. A policy file says for itself."""
     workers: int = 1
     """Rollout workers to act for: 1 = today's topics; N > 1 = the loops under /w0 ... /wN-1,
     one PPO stream each. `mode` and `eval_action` then switch worker 0 (the one that
@@ -148,10 +151,12 @@ class AgentNode(Node):
                                                workers=p.workers)
         else:
             ppo, online = agent_configs({**learning, 'speed_scale': p.speed_scale,
-                                         'normalize_obs': p.normalize_obs})
+                                         'normalize_obs': p.normalize_obs,
+                                         'range_sensor': p.range_sensor})
             self.agent = OnlineAgent(ppo, online, p.mode, warn=self.get_logger().warning,
                                      workers=p.workers)
         ppo = self.agent.ppo
+        self._measurements = measurement_names(ppo.n_measurements)
         for name in ('reward_timeout_s', 'hold_timeout_s'):
             problem = seconds_problem(name, getattr(p, name))
             if problem:
@@ -211,7 +216,7 @@ class AgentNode(Node):
         except Rejected as exc:
             self._drop(f'status {exc.reason}', str(exc))
             return
-        meas = np.array([values[n] for n in MEASUREMENTS], np.float32)
+        meas = np.array([values[n] for n in self._measurements], np.float32)
         self._put(worker, msg.header.stamp, 'status', (values['step'], meas, values['episode']))
 
     def _on_reward(self, worker: int, msg: JointState) -> None:

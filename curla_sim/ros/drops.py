@@ -136,8 +136,15 @@ def control_values(msg, clamp: bool = False) -> dict[str, float]:
 
 
 def status_values(msg) -> dict[str, float]:
-    """Every topics.STATUS_FIELDS value of a vehicle status; Rejected if one is unusable."""
-    values = named_record(msg, topics.STATUS_FIELDS)
+    """Every topics.STATUS_FIELDS value of a vehicle status; Rejected if one is unusable.
+
+    The fields that came later (`topics.STATUS_LATER_FIELDS`: older bags, tools) take their
+    no-car values when absent.
+    """
+    later = topics.STATUS_LATER_FIELDS
+    required = tuple(n for n in topics.STATUS_FIELDS if n not in later)
+    values = {**later, **named_record(msg, required, tuple(later))}
+    values = {n: values[n] for n in topics.STATUS_FIELDS}
     check_counts(values, STATUS_COUNTS, STATUS_FLAGS)
     check_box(values, STATUS_BOX, RANGE_TOLERANCE)
     return values

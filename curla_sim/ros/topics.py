@@ -6,6 +6,8 @@ See the topic table in README.md.
 
 import functools
 
+from curla_sim.types import RANGE_M
+
 CLOCK = '/clock'
 IMAGE = '/camera/image_raw'              # sensor_msgs/Image rgb8, sim -> encoder
 CAMERA_INFO = '/camera/camera_info'      # sensor_msgs/CameraInfo, sim
@@ -78,8 +80,11 @@ COLLISION_FIELDS = ('impulse_x', 'impulse_y', 'impulse_z', 'intensity', 'other_b
 STATUS_FIELDS = (
     'step', 'episode', 'eval', 'steer', 'throttle', 'brake', 'speed_mps', 'speed_kmh',
     'd', 'alpha', 'progress', 'laps', 'collision_intensity', 'collision_other',
-    'x', 'y', 'yaw',
+    'x', 'y', 'yaw', 'gap_m', 'closing_mps',
 )
+STATUS_LATER_FIELDS = {'gap_m': RANGE_M, 'closing_mps': 0.0}
+"""Status fields that came later (the range sensor, curla_sim.types.RANGE_NAMES), with the
+value a status without them means: no car in range."""
 REWARD_FIELDS = ('reward', 'done', 'truncated', 'episode', 'step')
 AGENT_METRICS_FIELDS = (
     'policy_loss', 'value_loss', 'entropy', 'approx_kl', 'clip_fraction', 'std',
