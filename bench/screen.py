@@ -214,12 +214,63 @@ def report(out: Path, arms: Sequence[str]) -> str:
     return '\n'.join(lines) + '\n'
 
 
+def traffic_windows(seed_dir: Path, width: int = 50_000) -> list[dict]:
+    """Stage 2's training episodes in windows of `width` steps, from its first one.
+
+    Per window (an episode in the one its last step falls in): episodes, laps an episode,
+    km/h (distance over time), collisions (contact events) per km, and how many ended off
+    the lane or by a collision.
+    """
+    from curla_trainer.metrics import read_records
+
+    records = [r for r in read_records(seed_dir / 'metrics.csv')
+               if r.stage >= 2 and not r.evaluation]
+    if not records:
+        return []
+    start = min(r.total_steps - r.steps for r in records)
+    windows: dict[int, list] = {}
+    for r in records:
+        windows.setdefault(max(r.total_steps - 1 - start, 0) // width, []).append(r)
+    rows = []
+    for k in sorted(windows):
+        group = windows[k]
+        km = sum(r.distance_m for r in group) / 1000.0
+        hours = sum(r.time_s for r in group) / 3600.0
+        rows.append({
+            'from_steps': start + k * width, 'to_steps': start + (k + 1) * width,
+            'episodes': len(group), 'laps': sum(r.laps for r in group) / len(group),
+            'kmh': km / hours if hours else 0.0,
+            'collisions_per_km': sum(r.collisions for r in group) / km if km else 0.0,
+            'off_lane': sum(r.termination.value == 'off_lane' for r in group),
+            'collision': sum(r.termination.value == 'collision' for r in group),
+        })
+    return rows
+
+
+def windows_report(out: Path, arms: Sequence[str], width: int = 50_000) -> str:
+    """A markdown table of stage 2's training windows (`traffic_windows`) of `arms`."""
+    lines = ['| arm | seed | steps | episodes | laps an episode | km/h | collisions/km | '
+             'ended off the lane / by a collision |', '|---|---|---|---|---|---|---|---|']
+    for arm in arms:
+        for seed_dir in sorted((out / arm).glob('seed*'), key=lambda p: int(p.name[4:])):
+            for w in traffic_windows(seed_dir, width):
+                lines.append(
+                    f'| {arm} | {seed_dir.name[4:]} | {w["from_steps"] / 1000:.0f}-'
+                    f'{w["to_steps"] / 1000:.0f}k | {w["episodes"]} | {w["laps"]:.2f} | '
+                    f'{w["kmh"]:.0f} | {w["collisions_per_km"]:.2f} | '
+                    f'{w["off_lane"]} / {w["collision"]} |')
+    return '\n'.join(lines) + '\n'
+
+
 def main(argv=None) -> int:
     """Run the seeds of one arm, `--jobs` at a time (or, with --report, tabulate arms)."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--arm', help='the arm to run')
     parser.add_argument('--report', nargs='+', metavar='ARM',
                         help="print the markdown table of these arms' seeds under --out")
+    parser.add_argument('--windows', nargs='+', metavar='ARM',
+                        help="print the table of these arms' stage-2 training windows "
+                             '(50k steps each) under --out')
     parser.add_argument('--arms', default=str(ARMS_FILE), help='arms file')
     parser.add_argument('--seeds', type=int, nargs='+', default=[0, 1])
     parser.add_argument('--agent', default='curla', choices=('curla', 'onefold', 'sca'))
@@ -238,8 +289,11 @@ def main(argv=None) -> int:
     parser.add_argument('--runs-dir', default=str(ROOT / 'runs' / 'screens'))
     parser.add_argument('--out', default=str(ROOT / 'docs' / 'results' / 'learning'))
     args = parser.parse_args(argv)
-    if args.report:
-        print(report(Path(args.out), args.report), end='')
+    if args.report or args.windows:
+        if args.report:
+            print(report(Path(args.out), args.report), end='')
+        if args.windows:
+            print(windows_report(Path(args.out), args.windows), end='')
         return 0
     if not args.arm:
         parser.error('give --arm (to run) or --report ARM...')

@@ -112,3 +112,30 @@ def test_a_seeds_steps_are_its_most_not_its_last_rows(tmp_path):
         writer.write(make_record(0, evaluation=False, laps=0.1, total_steps=25_000))
         writer.write(make_record(1, evaluation=True, laps=3.0, total_steps=19_975))
     assert screen.seed_row(tmp_path)['steps'] == 25_000
+
+
+def test_stage2_training_windows_count_collisions_per_km_and_the_endings(tmp_path):
+    from curla_trainer.episode import Termination
+
+    seed_dir = tmp_path / 'a' / 'seed0'
+    rows = [  # (stage, evaluation, steps, total_steps at its end, km, collisions, ending)
+        (1, False, 1000, 1000, 5.0, 0, Termination.LAPS_DONE),
+        (2, False, 400, 1400, 2.0, 1, Termination.COLLISION),
+        (2, True, 900, 1400, 4.0, 7, Termination.LAPS_DONE),  # evaluations left out
+        (2, False, 500, 1900, 3.0, 0, Termination.OFF_LANE),
+        (2, False, 300, 2200, 1.0, 1, Termination.COLLISION),
+    ]
+    with MetricsWriter(seed_dir / 'metrics.csv') as writer:
+        for i, (stage, ev, steps, total, km, hits, end) in enumerate(rows):
+            writer.write(make_record(i, stage=stage, evaluation=ev, steps=steps,
+                                     total_steps=total, distance_m=1000.0 * km,
+                                     time_s=km * 100.0, laps=km / 2, collisions=hits,
+                                     termination=end))
+    w = screen.traffic_windows(seed_dir, width=500)
+    assert [(x['from_steps'], x['to_steps'], x['episodes']) for x in w] == [
+        (1000, 1500, 1), (1500, 2000, 1), (2000, 2500, 1)]
+    assert w[0]['collisions_per_km'] == 0.5 and w[0]['collision'] == 1
+    assert w[1]['off_lane'] == 1 and w[1]['collisions_per_km'] == 0.0
+    assert w[2]['kmh'] == pytest.approx(36.0) and w[2]['laps'] == 0.5
+    table = screen.windows_report(tmp_path, ['a'], width=500).splitlines()
+    assert table[2] == '| a | 0 | 1-2k | 1 | 1.00 | 36 | 0.50 | 0 / 1 |'
