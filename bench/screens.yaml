@@ -279,3 +279,14 @@ sb3clip_ema_stack2_bound05_brake3_anchor1_range:
                 action_low: [-1.0, 0.0, -0.5], action_high: [1.0, 1.0, 1.0],
                 range_sensor: true}
   curla_trainer: {end_on_collision: true}
+sb3clip_ema_stack2_bound05_brake3_anchor1_range_long:
+  # sb3clip_ema_stack2_bound05_brake3_anchor1_range for 100k more steps of stage 2, the same
+  # settings: the brake of its own without the sensor did not lower its collisions over
+  # 250k steps of traffic (brake3_anchor1_long); does it with the sensor?
+  # `--continue-from sb3clip_ema_stack2_bound05_brake3_anchor1_range --total-steps 350000`.
+  curla_sim: {use_brake: true}
+  curla_agent: {action_distribution: linear, weight_init: orthogonal, bound_coef: 0.5,
+                max_grad_norm: 0.5, eval_ema: 0.99, obs_stack: 2, anchor_coef: 1.0,
+                action_low: [-1.0, 0.0, -0.5], action_high: [1.0, 1.0, 1.0],
+                range_sensor: true}
+  curla_trainer: {end_on_collision: true}
