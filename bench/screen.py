@@ -219,7 +219,7 @@ def traffic_windows(seed_dir: Path, width: int = 50_000) -> list[dict]:
 
     Per window (an episode in the one its last step falls in): episodes, laps an episode,
     km/h (distance over time), collisions (contact events) per km, and how many ended off
-    the lane or by a collision.
+    the lane, by a collision or stopped.
     """
     from curla_trainer.metrics import read_records
 
@@ -243,6 +243,7 @@ def traffic_windows(seed_dir: Path, width: int = 50_000) -> list[dict]:
             'collisions_per_km': sum(r.collisions for r in group) / km if km else 0.0,
             'off_lane': sum(r.termination.value == 'off_lane' for r in group),
             'collision': sum(r.termination.value == 'collision' for r in group),
+            'stopped': sum(r.termination.value == 'stopped' for r in group),
         })
     return rows
 
@@ -250,7 +251,8 @@ def traffic_windows(seed_dir: Path, width: int = 50_000) -> list[dict]:
 def windows_report(out: Path, arms: Sequence[str], width: int = 50_000) -> str:
     """A markdown table of stage 2's training windows (`traffic_windows`) of `arms`."""
     lines = ['| arm | seed | steps | episodes | laps an episode | km/h | collisions/km | '
-             'ended off the lane / by a collision |', '|---|---|---|---|---|---|---|---|']
+             'ended off the lane / by a collision / stopped |',
+             '|---|---|---|---|---|---|---|---|']
     for arm in arms:
         for seed_dir in sorted((out / arm).glob('seed*'), key=lambda p: int(p.name[4:])):
             for w in traffic_windows(seed_dir, width):
@@ -258,7 +260,7 @@ def windows_report(out: Path, arms: Sequence[str], width: int = 50_000) -> str:
                     f'| {arm} | {seed_dir.name[4:]} | {w["from_steps"] / 1000:.0f}-'
                     f'{w["to_steps"] / 1000:.0f}k | {w["episodes"]} | {w["laps"]:.2f} | '
                     f'{w["kmh"]:.0f} | {w["collisions_per_km"]:.2f} | '
-                    f'{w["off_lane"]} / {w["collision"]} |')
+                    f'{w["off_lane"]} / {w["collision"]} / {w["stopped"]} |')
     return '\n'.join(lines) + '\n'
 
 

@@ -124,6 +124,7 @@ def test_stage2_training_windows_count_collisions_per_km_and_the_endings(tmp_pat
         (2, True, 900, 1400, 4.0, 7, Termination.LAPS_DONE),  # evaluations left out
         (2, False, 500, 1900, 3.0, 0, Termination.OFF_LANE),
         (2, False, 300, 2200, 1.0, 1, Termination.COLLISION),
+        (2, False, 100, 2300, 0.0, 0, Termination.STOPPED),
     ]
     with MetricsWriter(seed_dir / 'metrics.csv') as writer:
         for i, (stage, ev, steps, total, km, hits, end) in enumerate(rows):
@@ -133,9 +134,10 @@ def test_stage2_training_windows_count_collisions_per_km_and_the_endings(tmp_pat
                                      termination=end))
     w = screen.traffic_windows(seed_dir, width=500)
     assert [(x['from_steps'], x['to_steps'], x['episodes']) for x in w] == [
-        (1000, 1500, 1), (1500, 2000, 1), (2000, 2500, 1)]
+        (1000, 1500, 1), (1500, 2000, 1), (2000, 2500, 2)]
     assert w[0]['collisions_per_km'] == 0.5 and w[0]['collision'] == 1
     assert w[1]['off_lane'] == 1 and w[1]['collisions_per_km'] == 0.0
-    assert w[2]['kmh'] == pytest.approx(36.0) and w[2]['laps'] == 0.5
+    assert w[2]['kmh'] == pytest.approx(36.0) and w[2]['laps'] == 0.25
+    assert w[2]['stopped'] == 1 and w[2]['collisions_per_km'] == 1.0
     table = screen.windows_report(tmp_path, ['a'], width=500).splitlines()
-    assert table[2] == '| a | 0 | 1-2k | 1 | 1.00 | 36 | 0.50 | 0 / 1 |'
+    assert table[2] == '| a | 0 | 1-2k | 1 | 1.00 | 36 | 0.50 | 0 / 1 / 0 |'
