@@ -119,6 +119,15 @@ class World:
         self._last = self._observe(self._sense(), np.zeros(3), 0.0, -1)
         return self._last
 
+    def car_lane(self, body: int) -> int | None:
+        """The lane of this episode's traffic car with PyBullet id `body`, else None.
+
+        None also for a collision's other party that is no car of this episode.
+        """
+        if body not in self.cars[:self._traffic.count]:
+            return None
+        return int(self._traffic.lane[self.cars.index(body)])
+
     def place_car(self, i: int, s: float, lane: int = 0, speed_mps: float = 0.0) -> None:
         """Set traffic car `i` of this episode by hand (a scene for a test or a benchmark).
 

@@ -138,8 +138,12 @@ def encoder_warning(source: AgentSource, params: dict, agent) -> str | None:
 def evaluate(source: AgentSource, episodes: int, track: str | None = None, traffic: int = 0,
              action: str = 'expected', seed: int = 0, laps: float = 3.0,
              max_episode_steps: int = 0,
-             echo: Callable[[str], None] | None = print) -> list[EpisodeRecord]:
-    """Run `episodes` deterministic episodes from the lap start, in-process; their records."""
+             echo: Callable[[str], None] | None = print,
+             observe=None) -> list[EpisodeRecord]:
+    """Run `episodes` deterministic episodes from the lap start, in-process; their records.
+
+    `observe(world, result, action)` sees every state acted on (`run_episode`).
+    """
     from curla_trainer.inprocess import build_loop, run_episode
     from curla_trainer.trainer import progress_line
 
@@ -155,7 +159,8 @@ def evaluate(source: AgentSource, episodes: int, track: str | None = None, traff
     try:
         while not loop.core.finished:
             t0 = time.perf_counter()
-            record, states = run_episode(loop.world, loop.encoder, loop.agent, loop.core)
+            record, states = run_episode(loop.world, loop.encoder, loop.agent, loop.core,
+                                         observe=observe)
             records.append(record)
             if echo:
                 echo(progress_line(record, schedule, states, time.perf_counter() - t0))

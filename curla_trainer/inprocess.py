@@ -15,21 +15,27 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import NamedTuple
 
+import numpy as np
+
 from curla_sim.track import DEFAULT_TRACK
-from curla_sim.types import Control, EpisodeConfig
+from curla_sim.types import Control, EpisodeConfig, StepResult
 from curla_sim.world import World
 from curla_trainer.episode import EpisodeRecord
 from curla_trainer.errors import ConfigError
 from curla_trainer.trainer import TrainerCore
 
+Observe = Callable[[World, StepResult, np.ndarray], None]
+"""observe(world, result, action): a state and the action taken in it (bench tools)."""
+
 
 def run_episode(world: World, encoder, agent, core: TrainerCore,
-                max_steps: int | None = None) -> tuple[EpisodeRecord | None, int]:
+                max_steps: int | None = None,
+                observe: Observe | None = None) -> tuple[EpisodeRecord | None, int]:
     """Run the core's next episode to its end (or `max_steps` states); (record, states).
 
     One worker, one episode at a time (`curla eval`, and the reference `WorkerLoop` is
     checked against). An evaluation episode acts with its plan's `eval_action`
-    ('' = the agent's own).
+    ('' = the agent's own). `observe` sees every state acted on, with its action.
     """
     from curla_agent.online import AgentMode
 
@@ -55,6 +61,8 @@ def run_episode(world: World, encoder, agent, core: TrainerCore,
         states += 1
         if decision.done:
             return decision.record, states
+        if observe is not None:
+            observe(world, res, action)
         if max_steps is not None and states >= max_steps:
             return core.abort(), states
         res = world.step(Control.from_action(action))

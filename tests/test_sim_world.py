@@ -198,6 +198,7 @@ def test_the_range_sensor_reads_no_car_out_of_reach_or_in_another_lane(world):
     world.place_car(1, start + 20.0, lane=1, speed_mps=5.0)
     res = world.step(Control(0.0, 0.5))
     assert (res.status.gap_m, res.status.closing_mps) == (RANGE_M, 0.0)
+    assert [world.car_lane(body) for body in (*world.cars[:3], -1)] == [0, 1, None, None]
     assert (world.reset(EpisodeConfig()).status.gap_m,
             world.step(Control()).status.closing_mps) == (RANGE_M, 0.0)
 
