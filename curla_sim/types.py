@@ -53,6 +53,15 @@ class Control(NamedTuple):
         return cls(steer, max(pedal, 0.0), brake)
 
     @staticmethod
+    def brakes(action_low) -> bool:
+        """Whether an agent with this action box can brake (`from_action`).
+
+        It can with a pedal reaching below 0 or a third component; the sim must then have
+        `use_brake` on.
+        """
+        return len(action_low) > 2 or float(action_low[1]) < 0.0
+
+    @staticmethod
     def acting_low(action_low) -> tuple[float, ...]:
         """The lowest value of each action component that still changes the command.
 

@@ -57,11 +57,18 @@ def resolve_agent(spec: str, checkpoint: str | None = None) -> AgentSource:
         if not path.is_file():
             raise ConfigError(f'no policy file at {path}' + (
                 '' if checkpoint else ': this install ships none; give --agent runs/NAME'))
-        info = _policy_info(path)
+        from curla_agent.online import read_policy
+        from curla_sim.types import Control
+
+        policy = read_policy(path)
+        info = dict(policy.get('info', {}))
         params = launch.load_yaml(launch.DEFAULT_PARAMS)
         encoder = launch.node_params(params, 'curla_encoder')
         if info.get('encoder_target'):
             encoder['target'] = info['encoder_target']
+        if Control.brakes(policy['config'].get('action_low', (-1.0, 0.0))):
+            # curla.yaml's sim ignores a brake: a policy that brakes must be driven with one
+            launch.node_params(params, 'curla_sim')['use_brake'] = True
         return AgentSource(PRETRAINED, path, params, str(info.get('agent', 'curla')))
     run = Path(spec)
     if not run.is_dir():
@@ -77,12 +84,6 @@ def resolve_agent(spec: str, checkpoint: str | None = None) -> AgentSource:
                                   'give --checkpoint FILE for another one)'))
     agent = launch.node_params(params, 'curla_trainer').get('agent', 'curla')
     return AgentSource(str(run), path, params, agent)
-
-
-def _policy_info(path: Path) -> dict:
-    from curla_agent.online import read_policy
-
-    return dict(read_policy(path).get('info', {}))
 
 
 def eval_params(source: AgentSource, episodes: int, track: str | None = None,

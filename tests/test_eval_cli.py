@@ -441,3 +441,22 @@ def test_the_episode_seed_alone_does_not_change_an_empty_road(tiny_run, tiny_tra
     pinned, first = rows_without_wall_time(tmp_path / 'pinned'), rows_without_wall_time(tiny_run)
     assert [r['seed'] for r in pinned] == [2, 3, 4]
     assert stage1(pinned) == stage1(first)
+
+
+@unit
+def test_a_pretrained_policy_that_brakes_is_driven_with_the_sims_brake(tmp_path):
+    import dataclasses
+
+    from curla_agent.online import OnlineAgent
+    from curla_agent.ppo import PPOConfig
+
+    tiny = PPOConfig(z_dim=4, pi_hidden=(8,), vf_hidden=(8,), horizon=5, batch_size=5,
+                     epochs=1, action_distribution='linear')
+    boxes = {'plain': {}, 'pedal': {'action_low': (-1.0, -0.25)},
+             'brake3': {'action_low': (-1.0, 0.0, -0.5), 'action_high': (1.0, 1.0, 1.0)}}
+    brake = {}
+    for name, box in boxes.items():
+        OnlineAgent(dataclasses.replace(tiny, **box)).save(tmp_path / f'{name}.pt')
+        source = resolve_agent('pretrained', str(tmp_path / f'{name}.pt'))
+        brake[name] = launch.node_params(source.params, 'curla_sim').get('use_brake', False)
+    assert brake == {'plain': False, 'pedal': True, 'brake3': True}
