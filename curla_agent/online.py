@@ -45,9 +45,9 @@ EVAL_ACTIONS = ('expected', 'mean')
 """Evaluation actions: E[clip(a)] (ours, the default) or clip(mean) (the paper's greedy)."""
 
 V_MAX_MPS = V_MAX_KMH / 3.6
+"""v_max of the speed reward (eqs 7-8) in m/s: the speed measurement's scale."""
 CLOSING_SCALE_MPS = 10.0
 """The range sensor's closing speed is fed to the policy over this, its gap over RANGE_M."""
-"""v_max of the speed reward (eqs 7-8) in m/s: the speed measurement's scale."""
 
 
 class AgentMode(enum.Enum):
