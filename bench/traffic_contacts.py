@@ -41,22 +41,17 @@ class ContactLog:
         self.rows = []      # (gap, closing, brake commanded, in contact)
         self.events = []    # (distance m, same lane, d, gap)
         self._touching = False
-        self._distance = 0.0
-        self._last_s = None
 
     def __call__(self, world, res, action) -> None:
         from curla_sim.types import Control
 
         st = res.status
-        if self._last_s is not None:
-            length = world.track.length
-            self._distance += (st.progress - self._last_s + length / 2) % length - length / 2
-        self._last_s = st.progress
         touching = st.collision_intensity > 0
         if touching and not self._touching:
             lane = world.car_lane(st.collision_other)
             same = None if lane is None else lane == world.episode_config.lane
-            self.events.append((self._distance, same, st.d, st.gap_m))
+            # the status's laps are the episode's signed progress (the world's LapCounter)
+            self.events.append((st.laps * world.track.length, same, st.d, st.gap_m))
         self._touching = touching
         self.rows.append((st.gap_m, st.closing_mps, Control.from_action(action).brake,
                           touching))
